@@ -1,0 +1,55 @@
+"""clarity_gym: Gymnasium environments, baselines and a perceivability oracle built on *clarity*
+(Agrawal & Panagou, "Sensor-based Planning and Control for Robotic Systems: Introducing Clarity and
+Perceivability"). ``import clarity_gym`` registers every env id.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from . import clarity, dynamics, grid, sensing, targets
+from .clarity import (
+    clarity_decay,
+    clarity_from_covariance,
+    clarity_from_entropy,
+    clarity_of_uniform,
+    clarity_rate,
+    clarity_step,
+    closed_form_clarity,
+    error_lower_bound,
+    information_rate,
+    steady_state_clarity,
+    time_to_clarity,
+)
+from .grid import ClarityMap, Grid
+
+__version__ = "0.1.0"
+
+#: Every env id this package registers, with its entry point.
+ENV_IDS = {
+    "ClarityCoverage-v0": "clarity_gym.envs.coverage:ClarityCoverageEnv",
+}
+
+for _id, _entry in ENV_IDS.items():
+    if _id not in registry:
+        register(id=_id, entry_point=_entry)
+
+__all__ = [
+    "ENV_IDS",
+    "ClarityMap",
+    "Grid",
+    "clarity",
+    "clarity_decay",
+    "clarity_from_covariance",
+    "clarity_from_entropy",
+    "clarity_of_uniform",
+    "clarity_rate",
+    "clarity_step",
+    "closed_form_clarity",
+    "dynamics",
+    "error_lower_bound",
+    "grid",
+    "information_rate",
+    "sensing",
+    "steady_state_clarity",
+    "targets",
+    "time_to_clarity",
+]

@@ -1,0 +1,5 @@
+"""Gymnasium environments of clarity_gym."""
+
+from .coverage import ClarityCoverageEnv, CoverageConfig, CoverageModel
+
+__all__ = ["ClarityCoverageEnv", "CoverageConfig", "CoverageModel"]

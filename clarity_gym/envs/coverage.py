@@ -1,0 +1,382 @@
+"""``ClarityCoverage-v0``: cover a map to a target clarity (paper Sec. IV-B, Fig. 2).
+
+The functional core (:class:`CoverageModel`: ``reset`` / ``step`` / ``observe`` over a leading batch axis)
+is shared by the single env below and by any batched env; :class:`ClarityCoverageEnv` is a thin shell.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..config import check_choice, check_number, check_pair, from_overrides
+from ..dynamics import DubinsBoat, SingleIntegrator
+from ..grid import Grid, update_clarity_map
+from ..sensing import ConstantNoise, DiskFootprint, GaussianFootprint
+from ..targets import TARGETS, make_target
+
+__all__ = ["CoverageConfig", "CoverageModel", "CoverageState", "ClarityCoverageEnv"]
+
+#: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
+SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type"})
+
+
+@dataclass(frozen=True)
+class CoverageConfig:
+    """Every parameter of the coverage task. Defaults: the paper's Fig. 2 setup (SPEC section 3)."""
+
+    grid_shape: tuple[int, int] = (50, 50)
+    bounds: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 1.0), (0.0, 1.0))
+    dynamics: str = "single_integrator"  #: or "dubins" (constant speed ``max_speed``, turn rate control)
+    max_speed: float = 0.5  #: m/s
+    max_turn_rate: float = 2.0  #: rad/s, Dubins only
+    sensor: str = "disk"  #: or "gaussian" (std = footprint_radius / 2)
+    footprint_radius: float = 0.1  #: m
+    C: float = 1.0
+    R: float = 0.5
+    Q: float = 0.001
+    q0: float = 0.1  #: prior clarity of every cell
+    start: Any = (0.2, 0.2)  #: (x1, x2) or "random" (uniform over the domain)
+    heading: float = 0.0  #: initial heading, Dubins only
+    target: Any = "strips"  #: a name in clarity_gym.targets.TARGETS or an (nx, ny) array
+    target_kwargs: dict = field(default_factory=dict)  #: passed to the target generator
+    horizon: float = 50.0  #: s
+    dt: float = 0.1  #: s
+    obs_type: str = "dict"
+    terminate_at_target: bool = True
+    trail_length: int = 500  #: rendered trail, in steps
+    render_size: int = 400  #: rgb_array frames are (render_size, render_size, 3)
+
+    def __post_init__(self):
+        try:
+            g = Grid(self.grid_shape, self.bounds)
+        except ValueError as e:
+            raise ValueError(f"config key 'grid_shape'/'bounds': {e}") from None
+        object.__setattr__(self, "grid_shape", g.shape)
+        object.__setattr__(self, "bounds", g.bounds)
+        check_choice("dynamics", self.dynamics, {"single_integrator", "dubins"})
+        check_choice("sensor", self.sensor, {"disk", "gaussian"})
+        check_choice("obs_type", self.obs_type, set(OBS_TYPES))
+        check_number("max_speed", self.max_speed, low=0, low_open=True)
+        check_number("max_turn_rate", self.max_turn_rate, low=0, low_open=True)
+        check_number("footprint_radius", self.footprint_radius, low=0, low_open=True)
+        check_number("C", self.C, low=0)
+        check_number("R", self.R, low=0, low_open=True)
+        check_number("Q", self.Q, low=0)
+        check_number("q0", self.q0, low=0, high=1)
+        check_number("heading", self.heading)
+        check_number("horizon", self.horizon, low=0, low_open=True)
+        check_number("dt", self.dt, low=0, low_open=True)
+        check_number("trail_length", self.trail_length, low=0, integer=True)
+        check_number("render_size", self.render_size, low=16, integer=True)
+        if self.start != "random":
+            (x_lo, x_hi), (y_lo, y_hi) = g.bounds
+            s = check_pair("start", self.start)
+            if not (x_lo <= s[0] <= x_hi and y_lo <= s[1] <= y_hi):
+                raise ValueError(f"config key 'start' must lie inside bounds {g.bounds}, got {self.start!r}")
+            object.__setattr__(self, "start", s)
+        if not isinstance(self.target_kwargs, dict):
+            raise ValueError(f"config key 'target_kwargs' must be a dict, got {self.target_kwargs!r}")
+        if isinstance(self.target, str):
+            check_choice("target", self.target, set(TARGETS))
+        # Build the target once now so a bad array or bad generator kwargs fail at construction.
+        try:
+            make_target(self.target, g, np.random.default_rng(0), **self.target_kwargs)
+        except TypeError as e:
+            raise ValueError(f"config key 'target_kwargs' does not fit target {self.target!r}: {e}") from None
+        if not isinstance(self.terminate_at_target, bool):
+            raise ValueError(f"config key 'terminate_at_target' must be a bool, got {self.terminate_at_target!r}")
+
+    @property
+    def grid(self) -> Grid:
+        return Grid(self.grid_shape, self.bounds)
+
+    @property
+    def n_steps(self) -> int:
+        """Steps per episode: ``round(horizon / dt)``."""
+        return max(1, int(round(self.horizon / self.dt)))
+
+    def make_dynamics(self):
+        if self.dynamics == "dubins":
+            return DubinsBoat(speed=self.max_speed, max_turn_rate=self.max_turn_rate)
+        return SingleIntegrator(max_speed=self.max_speed, norm="ball")
+
+    def make_sensor(self):
+        noise = ConstantNoise(self.R)
+        if self.sensor == "gaussian":
+            return GaussianFootprint(sigma=self.footprint_radius / 2, gain=self.C, noise=noise)
+        return DiskFootprint(radius=self.footprint_radius, gain=self.C, noise=noise)
+
+
+@dataclass
+class CoverageState:
+    """Batched env state: robot states ``x (B, n)``, maps ``(B, nx, ny)``, step counters ``(B,)``."""
+
+    x: np.ndarray
+    q: np.ndarray
+    q_target: np.ndarray
+    step: np.ndarray
+    deficit: np.ndarray  #: mean clarity deficit of each map, cached for the reward
+
+    def index(self, i):
+        return CoverageState(*(getattr(self, f)[i] for f in ("x", "q", "q_target", "step", "deficit")))
+
+
+class CoverageModel:
+    """Pure functions of the coverage task for a config; every array has a leading batch axis ``B``."""
+
+    def __init__(self, config: CoverageConfig):
+        self.config = config
+        self.grid = config.grid
+        self.dynamics = config.make_dynamics()
+        self.sensor = config.make_sensor()
+        self.state_low, self.state_high = self._state_bounds()
+        self._obs_low = self.state_low.astype(np.float32)
+        self._obs_high = self.state_high.astype(np.float32)
+
+    def _state_bounds(self):
+        lo, hi = self.grid.low, self.grid.high
+        if self.config.dynamics == "dubins":
+            return np.append(lo, -math.pi), np.append(hi, math.pi)
+        return lo, hi
+
+    # -- spaces ---------------------------------------------------------------------------------
+    def action_space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, (self.dynamics.control_dim,), np.float32)
+
+    def observation_space(self) -> spaces.Space:
+        return OBS_TYPES[self.config.obs_type].space(self)
+
+    # -- core -----------------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, batch: int = 1) -> CoverageState:
+        cfg = self.config
+        n = self.dynamics.state_dim
+        x = np.zeros((batch, n))
+        if cfg.start == "random":
+            x[:, :2] = rng.uniform(self.grid.low, self.grid.high, size=(batch, 2))
+        else:
+            x[:, :2] = cfg.start
+        if cfg.dynamics == "dubins":
+            x[:, 2] = cfg.heading
+        q_target = np.stack([make_target(cfg.target, self.grid, rng, **cfg.target_kwargs) for _ in range(batch)])
+        q = np.full((batch, *self.grid.shape), float(cfg.q0))
+        deficit = _mean_deficit(q, q_target)
+        return CoverageState(x, q, q_target, np.zeros(batch, dtype=np.int64), deficit)
+
+    def control(self, action: np.ndarray) -> np.ndarray:
+        """Normalised action in ``[-1, 1]^m`` (clipped) to physical control.
+
+        Single integrator: velocity ``max_speed * a``, then limited to speed ``max_speed``. Dubins: turn
+        rate ``max_turn_rate * a``.
+        """
+        a = np.clip(action, -1.0, 1.0)
+        return self.dynamics.clip_control(a * self.dynamics.u_high)
+
+    def step(self, state: CoverageState, action: np.ndarray):
+        """Advance every env by one ``dt``; returns ``(state, reward, terminated, truncated, metrics)``.
+
+        Reward (eq. clarity_dynamics, summed over cells): ``D_t - D_{t+1}`` with the mean clarity deficit
+        ``D = mean_p max(q_T(p) - q(p), 0)``. The sensor samples at the start of the step and its
+        information rate is held for ``dt`` (exact clarity step); the robot's position is then kept
+        inside the domain.
+        """
+        cfg = self.config
+        x = state.x
+        q = update_clarity_map(state.q, cfg.Q, x, self.sensor, self.grid, cfg.dt)
+        x = self.dynamics.step(x, self.control(action), cfg.dt)
+        x[:, :2] = np.clip(x[:, :2], self.grid.low, self.grid.high)
+        err = q - state.q_target
+        deficit_map = np.maximum(-err, 0.0)
+        deficit = deficit_map.mean((-2, -1))
+        reward = state.deficit - deficit
+        step = state.step + 1
+        terminated = ~(err < 0).any((-2, -1)) if cfg.terminate_at_target else np.zeros(len(step), bool)
+        truncated = step >= cfg.n_steps
+        metrics = {
+            "mean_deficit": deficit,
+            "mean_error": err.mean((-2, -1)),
+            "fraction_at_target": (err >= 0).mean((-2, -1)),
+            "t": step * cfg.dt,
+        }
+        return CoverageState(x, q, state.q_target, step, deficit), reward, terminated, truncated, metrics
+
+    def observe(self, state: CoverageState) -> dict:
+        return OBS_TYPES[self.config.obs_type].observe(self, state)
+
+    def metrics(self, state: CoverageState) -> dict:
+        err = state.q - state.q_target
+        return {
+            "mean_deficit": state.deficit,
+            "mean_error": err.mean((-2, -1)),
+            "fraction_at_target": (err >= 0).mean((-2, -1)),
+            "t": state.step * self.config.dt,
+        }
+
+
+def _mean_deficit(q, q_target):
+    return np.maximum(q_target - q, 0.0).mean((-2, -1))
+
+
+# ------------------------------------------------------------------------------- observation types
+class DictObservation:
+    """``{"state": robot state, "clarity": q map, "target": q_T map}``, float32, maps ``(nx, ny)``."""
+
+    @staticmethod
+    def space(model: CoverageModel) -> spaces.Dict:
+        shape = model.grid.shape
+        return spaces.Dict(
+            {
+                "state": spaces.Box(model.state_low.astype(np.float32), model.state_high.astype(np.float32), dtype=np.float32),
+                "clarity": spaces.Box(0.0, 1.0, shape, np.float32),
+                "target": spaces.Box(0.0, 1.0, shape, np.float32),
+            }
+        )
+
+    @staticmethod
+    def observe(model: CoverageModel, state: CoverageState) -> dict:
+        x = state.x.astype(np.float32)
+        # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
+        np.clip(x, model._obs_low, model._obs_high, out=x)
+        return {"state": x, "clarity": state.q.astype(np.float32), "target": state.q_target.astype(np.float32)}
+
+
+#: Observation types by name (``obs_type`` config key). Each has ``space(model)`` and ``observe(model, state)``
+#: returning batched arrays.
+OBS_TYPES: dict[str, Any] = {"dict": DictObservation}
+
+
+class ClarityCoverageEnv(gym.Env):
+    """Cover a region to a target clarity with a mobile sensor (Agrawal & Panagou, Fig. 2).
+
+    ## Description
+    A robot (single integrator at up to ``max_speed`` = 0.5 m/s, or a Dubins boat) carries a disk sensor
+    (radius 0.1 m, ``C = 1``, ``R = 0.5``) over the unit square split into 50 x 50 cells. Each cell holds an
+    independent scalar whose clarity obeys ``dq/dt = gamma (1 - q)^2 - Q q^2`` with ``gamma = C^2 / R`` inside
+    the footprint and 0 outside (eq. clarity_dynamics), integrated exactly. Cells start at ``q0 = 0.1`` and
+    have target clarities ``q_T`` (default: 0.8 / 0.5 / 0.2 in vertical strips split at x = 0.3, 0.7).
+
+    ## Action space
+    ``Box(-1, 1, (2,), float32)``: velocity as a fraction of ``max_speed``; the commanded speed is limited
+    to ``max_speed``. Out-of-box actions are clipped; NaN or inf raise ``ValueError``. Dubins:
+    ``Box(-1, 1, (1,))``, the turn rate as a fraction of ``max_turn_rate``.
+
+    ## Observation space (``obs_type="dict"``)
+    | key       | space                                   | meaning                           |
+    |-----------|-----------------------------------------|-----------------------------------|
+    | `state`   | `Box(grid low, grid high, (2,))` (Dubins: `(3,)`, heading in [-pi, pi]) | robot state |
+    | `clarity` | `Box(0, 1, (nx, ny))`                   | current clarity q, indexed [ix, iy] |
+    | `target`  | `Box(0, 1, (nx, ny))`                   | target clarity q_T                |
+
+    ## Reward
+    The per-step decrease of the mean clarity deficit ``D = mean_p max(q_T(p) - q(p), 0)``; an episode's
+    return is ``D_0 - D_T``. ``info["rewards"]`` holds the terms; ``info`` also has ``mean_deficit``,
+    ``mean_error`` (``mean(q - q_T)``, the paper's Fig. 2d), ``fraction_at_target`` and ``t``.
+
+    ## Episode end
+    Terminates when every cell meets its target (``terminate_at_target``); truncates after
+    ``round(horizon / dt)`` steps (50 s at 0.1 s).
+
+    ## Arguments
+    ``gym.make("ClarityCoverage-v0", render_mode=None, **config)`` with any field of
+    :class:`CoverageConfig`; ``reset(options={...})`` changes fields from that reset on (except
+    ``grid_shape``, ``bounds``, ``dynamics``, ``obs_type``, which fix the spaces). Unknown keys and invalid
+    values raise ``ValueError`` naming them.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+    env_id = "ClarityCoverage-v0"
+    default_config = CoverageConfig()
+
+    def __init__(self, render_mode: str | None = None, config: CoverageConfig | dict | None = None, **overrides):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if isinstance(config, CoverageConfig):
+            base, extra = config, {}
+        else:
+            base, extra = self.default_config, dict(config or {})
+        self.config = from_overrides(CoverageConfig, base, {**extra, **overrides}, where=self.env_id)
+        self.render_mode = render_mode
+        self._build()
+        self._state: CoverageState | None = None
+        self._trail: list = []
+        self._viewer = None
+
+    def _build(self):
+        self.model = CoverageModel(self.config)
+        self.observation_space = self.model.observation_space()
+        self.action_space = self.model.action_space()
+
+    # -- gym API --------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if options:
+            bad = sorted(SPACE_KEYS & set(options))
+            if bad:
+                raise ValueError(f"reset options cannot change {bad}: they fix the spaces; pass them to gym.make")
+            self.config = from_overrides(CoverageConfig, self.config, options, where=self.env_id)
+            self._build()
+        self._state = self.model.reset(self.np_random, 1)
+        self._trail = [self._state.x[0, :2].copy()]
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), self._info(None)
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}: {action!r}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {action!r}")
+        self._state, reward, term, trunc, metrics = self.model.step(self._state, a[None])
+        self._trail.append(self._state.x[0, :2].copy())
+        if len(self._trail) > self.config.trail_length + 1:
+            del self._trail[0]
+        r = float(reward[0])
+        info = self._info(metrics, r)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), r, bool(term[0]), bool(trunc[0]), info
+
+    def _obs(self):
+        obs = self.model.observe(self._state)
+        return {k: v[0] for k, v in obs.items()} if isinstance(obs, dict) else obs[0]
+
+    def _info(self, metrics, reward: float = 0.0):
+        m = self.model.metrics(self._state) if metrics is None else metrics
+        info = {k: float(v[0]) for k, v in m.items()}
+        info["rewards"] = {"deficit_decrease": reward}
+        return info
+
+    # -- rendering ------------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
+            return None
+        if self._state is None:
+            raise RuntimeError("call reset() before render()")
+        from .rendering import CoverageViewer
+
+        if self._viewer is None:
+            self._viewer = CoverageViewer(self.config.render_size, self.render_mode, self.metadata["render_fps"])
+        s = self._state.index(0)
+        frame = self._viewer.draw(
+            self.model.grid, s.q, s.q_target, s.x, self.config.footprint_radius, np.array(self._trail)
+        )
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self):
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+    def __getstate__(self):
+        d = self.__dict__.copy()
+        d["_viewer"] = None
+        return d

@@ -1,0 +1,200 @@
+"""A grid of cells over a rectangle and the per-cell clarity map ``q(t, p)`` (paper Sec. IV-B).
+
+Map arrays are indexed ``[..., ix, iy]`` (x first, like ``meshgrid(indexing="ij")``), with any leading
+batch axes. Every cell holds an independent scalar quantity with clarity ``q``, target clarity ``q_T``
+and decay ``Q``; a robot at ``x`` raises the clarity of cell ``p`` at rate ``gamma(x, p)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from ._backend import arange_like, namespace, to_index
+from .clarity import clarity_decay, clarity_step
+from .sensing import Sensor
+
+__all__ = [
+    "Grid",
+    "update_clarity_map",
+    "clarity_deficit",
+    "mean_deficit",
+    "mean_error",
+    "fraction_at_target",
+    "ClarityMap",
+]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """``shape = (nx, ny)`` cells over ``[x_lo, x_hi] x [y_lo, y_hi]`` (``bounds``)."""
+
+    shape: tuple[int, int] = (50, 50)
+    bounds: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 1.0), (0.0, 1.0))
+
+    def __post_init__(self):
+        shape = tuple(int(n) for n in self.shape)
+        if len(shape) != 2 or any(n < 1 for n in shape) or any(n != m for n, m in zip(shape, self.shape)):
+            raise ValueError(f"grid shape must be two positive integers, got {self.shape!r}")
+        object.__setattr__(self, "shape", shape)
+        bounds = tuple((float(lo), float(hi)) for lo, hi in self.bounds)
+        if len(bounds) != 2 or not all(math.isfinite(lo) and math.isfinite(hi) and hi > lo for lo, hi in bounds):
+            raise ValueError(f"grid bounds must be two finite (low, high) pairs with low < high, got {self.bounds!r}")
+        object.__setattr__(self, "bounds", bounds)
+
+    @cached_property
+    def cell_size(self) -> tuple[float, float]:
+        return tuple((hi - lo) / n for (lo, hi), n in zip(self.bounds, self.shape))
+
+    @property
+    def cell_area(self) -> float:
+        dx, dy = self.cell_size
+        return dx * dy
+
+    @property
+    def low(self) -> np.ndarray:
+        return np.array([b[0] for b in self.bounds])
+
+    @property
+    def high(self) -> np.ndarray:
+        return np.array([b[1] for b in self.bounds])
+
+    def axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell-centre coordinates along x and along y."""
+        return tuple(a.copy() for a in self._axes)
+
+    @cached_property
+    def _axes(self) -> tuple[np.ndarray, np.ndarray]:
+        return tuple(lo + (np.arange(n) + 0.5) * (hi - lo) / n for (lo, hi), n in zip(self.bounds, self.shape))
+
+    def centers(self) -> np.ndarray:
+        """Cell centres, shape ``(nx, ny, 2)``."""
+        return self._centers.copy()
+
+    @cached_property
+    def _centers(self) -> np.ndarray:
+        c = np.stack(np.meshgrid(*self._axes, indexing="ij"), -1)
+        c.setflags(write=False)
+        return c
+
+    def cell_of(self, p) -> np.ndarray:
+        """Integer cell index ``(ix, iy)`` containing point ``p`` (clipped to the grid), shape ``(..., 2)``."""
+        p = np.asarray(p, dtype=np.float64)
+        idx = np.floor((p - self.low) / np.array(self.cell_size)).astype(np.int64)
+        return np.clip(idx, 0, np.array(self.shape) - 1)
+
+    def window(self, reach: float) -> tuple[int, int]:
+        """Size of the smallest index window that holds every cell centre within ``reach`` of a point."""
+        if not math.isfinite(reach):
+            return self.shape
+        return tuple(min(n, int(math.floor(2.0 * reach / d)) + 2) for n, d in zip(self.shape, self.cell_size))
+
+
+def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
+    """Advance every cell's clarity by ``dt`` with the robot at state ``x`` (held over the step).
+
+    ``q``: ``(B, nx, ny)``; ``Q``: scalar or ``(B, nx, ny)``; ``x``: ``(B, n)``; ``position``: the
+    sensing point ``(B, 2)`` (defaults to ``x[:, :2]``). Cells outside the sensor's ``reach`` get the
+    exact decay :func:`~clarity_gym.clarity.clarity_decay`; cells inside get the exact step
+    :func:`~clarity_gym.clarity.clarity_step` with ``gamma = sensor.information_rate(x, p)``. Only an index
+    window around each robot is evaluated, so the cost is that of the decay plus a footprint.
+    Returns a new array; ``q`` is not modified.
+    """
+    xp = namespace(q, x)
+    pos = x[:, :2] if position is None else position
+    wx, wy = grid.window(sensor.reach)
+    out = clarity_decay(q, Q, dt)
+    B = q.shape[0]
+    Q_is_map = getattr(Q, "ndim", 0) == q.ndim
+    if (wx, wy) == grid.shape:  # non-local sensor: every cell
+        c = grid._centers if xp is np else xp.as_tensor(grid._centers, dtype=q.dtype, device=q.device)
+        gamma = sensor.information_rate(x[:, None, None, :], c[None])
+        seen = gamma > 0
+        return xp.where(seen, clarity_step(q, gamma, Q, dt), out)
+    (x_lo, _), (y_lo, _) = grid.bounds
+    dx, dy = grid.cell_size
+    r = sensor.reach
+    if B == 1:  # one robot: basic slicing is several times faster than gathering
+        i0 = min(max(int(math.floor((float(pos[0, 0]) - r - x_lo) / dx - 0.5)), 0), grid.shape[0] - wx)
+        j0 = min(max(int(math.floor((float(pos[0, 1]) - r - y_lo) / dy - 0.5)), 0), grid.shape[1] - wy)
+        win = (slice(None), slice(i0, i0 + wx), slice(j0, j0 + wy))
+        pts = grid._centers[None, i0 : i0 + wx, j0 : j0 + wy]
+        if xp is not np:
+            pts = xp.as_tensor(pts, dtype=q.dtype, device=q.device)
+    else:
+        i0 = xp.clip(to_index((pos[:, 0] - r - x_lo) / dx - 0.5), 0, grid.shape[0] - wx)
+        j0 = xp.clip(to_index((pos[:, 1] - r - y_lo) / dy - 0.5), 0, grid.shape[1] - wy)
+        rows = i0[:, None] + arange_like(wx, i0)[None]  # (B, wx)
+        cols = j0[:, None] + arange_like(wy, j0)[None]  # (B, wy)
+        win = (arange_like(B, i0)[:, None, None], rows[:, :, None], cols[:, None, :])
+        px = (x_lo + (rows + 0.5) * dx)[:, :, None]
+        py = (y_lo + (cols + 0.5) * dy)[:, None, :]
+        pts = xp.stack(np.broadcast_arrays(px, py) if xp is np else xp.broadcast_tensors(px, py), -1)
+        if xp is not np:
+            pts = pts.to(q.dtype)
+    gamma = sensor.information_rate(x[:, None, None, :], pts)  # (B, wx, wy)
+    out[win] = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt)
+    return out
+
+
+def clarity_deficit(q, q_target):
+    """Per-cell deficit ``max(q_T - q, 0)``."""
+    d = q_target - q
+    return d * (d > 0)
+
+
+def mean_deficit(q, q_target):
+    """``mean_p max(q_T(p) - q(p), 0)`` over the last two (map) axes: the coverage env's cost."""
+    return clarity_deficit(q, q_target).mean((-2, -1))
+
+
+def mean_error(q, q_target):
+    """``mean_p (q(p) - q_T(p))``: the paper's Fig. 2(d) curve."""
+    return (q - q_target).mean((-2, -1))
+
+
+def fraction_at_target(q, q_target):
+    """Fraction of cells with ``q >= q_T``."""
+    return (q >= q_target).mean((-2, -1)) if namespace(q) is np else (q >= q_target).float().mean((-2, -1))
+
+
+@dataclass
+class ClarityMap:
+    """Clarity ``q``, target ``q_target`` and decay ``Q`` over ``grid`` (single map, no batch axis)."""
+
+    grid: Grid
+    q: np.ndarray
+    q_target: np.ndarray
+    Q: np.ndarray | float = 0.0
+    _history: list = field(default_factory=list, repr=False)
+
+    def __post_init__(self):
+        self.q = np.broadcast_to(np.asarray(self.q, dtype=np.float64), self.grid.shape).copy()
+        self.q_target = np.broadcast_to(np.asarray(self.q_target, dtype=np.float64), self.grid.shape).copy()
+        self.Q = np.broadcast_to(np.asarray(self.Q, dtype=np.float64), self.grid.shape).copy()
+        for name in ("q", "q_target"):
+            a = getattr(self, name)
+            if not np.all((a >= 0) & (a <= 1)):
+                raise ValueError(f"{name} must lie in [0, 1], got values in [{a.min()!r}, {a.max()!r}]")
+        if not np.all(self.Q >= 0) or not np.all(np.isfinite(self.Q)):
+            raise ValueError(f"Q must be finite and >= 0, got min {self.Q.min()!r}")
+
+    def update(self, x, sensor: Sensor, dt: float) -> None:
+        """Advance by ``dt`` with the robot at state ``x`` (see :func:`update_clarity_map`)."""
+        x = np.asarray(x, dtype=np.float64).reshape(1, -1)
+        self.q = update_clarity_map(self.q[None], self.Q[None], x, sensor, self.grid, dt)[0]
+
+    @property
+    def mean_deficit(self) -> float:
+        return float(mean_deficit(self.q, self.q_target))
+
+    @property
+    def mean_error(self) -> float:
+        return float(mean_error(self.q, self.q_target))
+
+    @property
+    def fraction_at_target(self) -> float:
+        return float(fraction_at_target(self.q, self.q_target))

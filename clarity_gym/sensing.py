@@ -1,0 +1,214 @@
+"""Sensing models: how well a robot at state ``x`` measures the quantity at a point ``p``.
+
+A measurement ``y = C(x, p) m + v``, ``v ~ N(0, R(x))`` adds clarity at the information rate
+``gamma = C(x, p)^2 / R(x)`` (eq. clarity_dynamics). Every sensor broadcasts ``x`` of shape ``(..., n)``
+against ``p`` of shape ``(..., 2)``. ``reach`` bounds the footprint radius (``inf`` when the footprint is
+not local), which lets the clarity map update only the cells a sensor can see.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ._backend import clamp_min, namespace
+
+__all__ = [
+    "NoiseModel",
+    "ConstantNoise",
+    "AltitudeNoise",
+    "Sensor",
+    "DiskFootprint",
+    "CameraCone",
+    "RegionSensor",
+    "GaussianFootprint",
+]
+
+
+def _positive(name, v):
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be positive and finite, got {v!r}")
+
+
+def _nonneg(name, v):
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"{name} must be non-negative and finite, got {v!r}")
+
+
+# --------------------------------------------------------------------------- measurement noise R(x)
+class NoiseModel:
+    """Measurement noise variance ``R(x) > 0``."""
+
+    def __call__(self, x):  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class ConstantNoise(NoiseModel):
+    """``R(x) = R`` (returned as a plain float, which broadcasts against anything)."""
+
+    R: float = 1.0
+
+    def __post_init__(self):
+        _positive("R", self.R)
+
+    def __call__(self, x):
+        return self.R
+
+
+@dataclass(frozen=True)
+class AltitudeNoise(NoiseModel):
+    """``R(x) = R0 + R1 * max(x[index], 0)^2``: noise grows smoothly with altitude ``x[index]``."""
+
+    R0: float = 1.0
+    R1: float = 0.1
+    index: int = 1
+
+    def __post_init__(self):
+        _positive("R0", self.R0)
+        _nonneg("R1", self.R1)
+
+    def __call__(self, x):
+        h = clamp_min(x[..., self.index], 0.0)
+        return self.R0 + self.R1 * h * h
+
+    def derivative(self, x):
+        """``dR/dx[index]`` (used by CBF Lie derivatives)."""
+        return 2.0 * self.R1 * clamp_min(x[..., self.index], 0.0)
+
+
+# --------------------------------------------------------------------------- sensors
+class Sensor:
+    """Base: ``information_rate(x, p) = C(x, p)^2 / R(x)``."""
+
+    noise: NoiseModel
+    reach: float = math.inf
+
+    def C(self, x, p):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def information_rate(self, x, p):
+        """``gamma(x, p) = C(x, p)^2 / R(x)``; ``x[..., :]`` and ``p[..., :]`` broadcast like ``x[..., 0]``
+        and ``p[..., 0]`` (add singleton axes to ``x`` to evaluate many points per state)."""
+        c = self.C(x, p)
+        return c * c / self.noise(x)
+
+
+def _sqdist(x, p):
+    """Squared planar distance between the position ``x[..., :2]`` and points ``p[..., :2]``."""
+    d0 = x[..., 0] - p[..., 0]
+    d1 = x[..., 1] - p[..., 1]
+    return d0 * d0 + d1 * d1
+
+
+@dataclass(frozen=True)
+class DiskFootprint(Sensor):
+    """``C = gain`` within ``radius`` of the robot's position, 0 outside (the coverage setup's sensor)."""
+
+    radius: float = 0.1
+    gain: float = 1.0
+    noise: NoiseModel = field(default_factory=ConstantNoise)
+
+    def __post_init__(self):
+        _positive("radius", self.radius)
+        _nonneg("gain", self.gain)
+
+    @property
+    def reach(self) -> float:
+        return self.radius
+
+    def C(self, x, p):
+        xp = namespace(x, p)
+        return xp.where(_sqdist(x, p) <= self.radius**2, self.gain, 0.0)
+
+
+@dataclass(frozen=True)
+class CameraCone(Sensor):
+    """Downward camera with half-angle ``half_angle``: sees ``p`` iff ``|pos - p| <= alt * tan(theta)``.
+
+    The paper's Sec. II example; altitude is ``x[altitude_index]``. ``max_altitude`` (optional) bounds
+    the footprint for local map updates.
+    """
+
+    half_angle: float = math.radians(30.0)
+    altitude_index: int = 2
+    gain: float = 1.0
+    max_altitude: float = math.inf
+    noise: NoiseModel = field(default_factory=ConstantNoise)
+
+    def __post_init__(self):
+        if not (0 < self.half_angle < math.pi / 2):
+            raise ValueError(f"half_angle must be in (0, pi/2), got {self.half_angle!r}")
+        _nonneg("gain", self.gain)
+
+    @property
+    def reach(self) -> float:
+        return self.max_altitude * math.tan(self.half_angle)
+
+    def C(self, x, p):
+        xp = namespace(x, p)
+        r = x[..., self.altitude_index] * math.tan(self.half_angle)
+        return xp.where((_sqdist(x, p) <= r * r) & (r >= 0), self.gain, 0.0)
+
+
+@dataclass(frozen=True)
+class RegionSensor(Sensor):
+    """``C = gain`` while the robot is inside the box ``low <= (x1, x2) <= high`` (Fig. 3's square).
+
+    Independent of ``p``: it measures one scalar quantity from anywhere in the region.
+    """
+
+    low: tuple[float, float] = (-1.0, 1.0)
+    high: tuple[float, float] = (1.0, 3.0)
+    gain: float = 1.0
+    noise: NoiseModel = field(default_factory=ConstantNoise)
+
+    def __post_init__(self):
+        if len(self.low) != 2 or len(self.high) != 2 or not all(h > lo for lo, h in zip(self.low, self.high)):
+            raise ValueError(f"region needs low < high in both axes, got low={self.low!r}, high={self.high!r}")
+        _nonneg("gain", self.gain)
+
+    def inside(self, x):
+        return (
+            (x[..., 0] >= self.low[0]) & (x[..., 0] <= self.high[0]) & (x[..., 1] >= self.low[1]) & (x[..., 1] <= self.high[1])
+        )
+
+    def C(self, x, p=None):
+        xp = namespace(x)
+        c = xp.where(self.inside(x), self.gain, 0.0)
+        if p is None:
+            return c
+        return c + 0.0 * p[..., 0]
+
+    def information_rate(self, x, p=None):
+        c = self.C(x, p)
+        return c * c / self.noise(x)
+
+
+@dataclass(frozen=True)
+class GaussianFootprint(Sensor):
+    """Smooth footprint ``C = gain * exp(-|pos - p|^2 / (2 sigma^2))`` (differentiable, for CBF work).
+
+    Cells beyond ``cutoff * sigma`` (default 4, where ``C^2 < 3.4e-7 gain^2``) are treated as unseen by
+    the map update; set ``cutoff=inf`` for the exact infinite support.
+    """
+
+    sigma: float = 0.05
+    gain: float = 1.0
+    cutoff: float = 4.0
+    noise: NoiseModel = field(default_factory=ConstantNoise)
+
+    def __post_init__(self):
+        _positive("sigma", self.sigma)
+        _nonneg("gain", self.gain)
+        if not self.cutoff > 0:
+            raise ValueError(f"cutoff must be positive, got {self.cutoff!r}")
+
+    @property
+    def reach(self) -> float:
+        return self.cutoff * self.sigma
+
+    def C(self, x, p):
+        xp = namespace(x, p)
+        d2 = _sqdist(x, p)
+        return xp.where(d2 <= self.reach**2, self.gain * xp.exp(-0.5 * d2 / self.sigma**2), 0.0)

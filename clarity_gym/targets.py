@@ -1,0 +1,70 @@
+"""Target clarity maps ``q_T(p)``: the paper's preset and generators for random instances.
+
+Each generator is ``f(grid, rng, **kwargs) -> (nx, ny) array in [0, 1]``; look them up by name in
+:data:`TARGETS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .grid import Grid
+
+__all__ = ["strips", "uniform", "random_blobs", "TARGETS", "make_target"]
+
+
+def strips(grid: Grid, rng=None, levels=(0.8, 0.5, 0.2), edges=(0.3, 0.7)) -> np.ndarray:
+    """Vertical strips (paper Fig. 2a): ``levels[i]`` between consecutive ``edges`` along x.
+
+    Default: ``q_T = 0.8`` for ``x < 0.3``, ``0.5`` for ``0.3 <= x < 0.7``, ``0.2`` for ``x >= 0.7``.
+    """
+    levels = np.asarray(levels, dtype=np.float64)
+    edges = np.asarray(edges, dtype=np.float64)
+    if levels.ndim != 1 or edges.ndim != 1 or len(levels) != len(edges) + 1:
+        raise ValueError(f"strips needs len(levels) == len(edges) + 1, got levels={levels!r}, edges={edges!r}")
+    if np.any(np.diff(edges) <= 0):
+        raise ValueError(f"strip edges must increase, got {edges!r}")
+    xs, _ = grid.axes()
+    col = levels[np.searchsorted(edges, xs, side="right")]
+    return np.repeat(col[:, None], grid.shape[1], axis=1)
+
+
+def uniform(grid: Grid, rng=None, level=0.5) -> np.ndarray:
+    """The same target ``level`` everywhere."""
+    return np.full(grid.shape, float(level))
+
+
+def random_blobs(grid: Grid, rng=None, n_blobs=(2, 5), low=0.0, high=0.8, width=(0.08, 0.25), base=0.05) -> np.ndarray:
+    """A random smooth target: ``base`` plus a few Gaussian bumps with peaks in ``[low, high]``.
+
+    ``n_blobs`` is an inclusive range; widths (std, in domain units of x) are drawn from ``width``.
+    """
+    rng = np.random.default_rng(rng)
+    k = int(rng.integers(n_blobs[0], n_blobs[1] + 1))
+    c = grid.centers()
+    lo, hi = grid.low, grid.high
+    q = np.full(grid.shape, float(base))
+    for _ in range(k):
+        mu = rng.uniform(lo, hi)
+        sd = rng.uniform(*width) * (hi[0] - lo[0])
+        peak = rng.uniform(low, high)
+        q = np.maximum(q, peak * np.exp(-0.5 * ((c - mu) ** 2).sum(-1) / sd**2))
+    return np.clip(q, 0.0, 1.0)
+
+
+TARGETS = {"strips": strips, "uniform": uniform, "random": random_blobs}
+
+
+def make_target(spec, grid: Grid, rng=None, **kwargs) -> np.ndarray:
+    """``spec`` is a name in :data:`TARGETS` or an array of shape ``grid.shape`` with values in [0, 1]."""
+    if isinstance(spec, str):
+        if spec not in TARGETS:
+            raise ValueError(f"config key 'target' must be one of {sorted(TARGETS)} or an array, got {spec!r}")
+        q = TARGETS[spec](grid, rng, **kwargs)
+    else:
+        q = np.asarray(spec, dtype=np.float64)
+        if q.shape != grid.shape:
+            raise ValueError(f"config key 'target' array must have shape {grid.shape}, got {q.shape}")
+    if not np.all((q >= 0) & (q <= 1)):
+        raise ValueError(f"config key 'target' must lie in [0, 1], got values in [{q.min()!r}, {q.max()!r}]")
+    return q
