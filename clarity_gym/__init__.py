@@ -23,17 +23,19 @@ from .grid import ClarityMap, Grid
 
 __version__ = "0.1.0"
 
-#: Every env id this package registers, with its entry point.
-ENV_IDS = {
-    "ClarityCoverage-v0": "clarity_gym.envs.coverage:ClarityCoverageEnv",
+#: Every env id this package registers, with the keyword arguments of ``gymnasium.register``.
+ENV_SPECS = {
+    "ClarityCoverage-v0": dict(entry_point="clarity_gym.envs.coverage:ClarityCoverageEnv"),
 }
+ENV_IDS = tuple(ENV_SPECS)
 
-for _id, _entry in ENV_IDS.items():
+for _id, _kwargs in ENV_SPECS.items():
     if _id not in registry:
-        register(id=_id, entry_point=_entry)
+        register(id=_id, **_kwargs)
 
 __all__ = [
     "ENV_IDS",
+    "ENV_SPECS",
     "ClarityMap",
     "Grid",
     "clarity",

@@ -125,7 +125,9 @@ def clarity_decay(q, Q, dt):
     This is :func:`clarity_step` at ``gamma = 0`` (then ``tau = dt``), written out because it is the
     update applied to every cell outside a sensor footprint at every step.
     """
-    return q / (1.0 + Q * dt * q)
+    den = (Q * dt) * q
+    den += 1.0
+    return q / den
 
 
 def closed_form_clarity(t, q0, C, R, Q):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -119,7 +120,7 @@ class Dynamics:
         if xp is not np:
             lo = xp.as_tensor(lo, dtype=u.dtype, device=u.device)
             hi = xp.as_tensor(hi, dtype=u.dtype, device=u.device)
-        return xp.clip(u, lo, hi) if xp is np else xp.maximum(xp.minimum(u, hi), lo)
+        return xp.maximum(xp.minimum(u, hi), lo)
 
     def step(self, x, u, dt):
         """State after ``dt`` with ``u`` held constant: exact where the model allows, else RK4."""
@@ -149,11 +150,11 @@ class SingleIntegrator(Dynamics):
         if self.norm not in ("box", "ball"):
             raise ValueError(f"norm must be 'box' or 'ball', got {self.norm!r}")
 
-    @property
+    @cached_property
     def u_low(self):
         return np.full(2, -self.max_speed)
 
-    @property
+    @cached_property
     def u_high(self):
         return np.full(2, self.max_speed)
 
@@ -161,9 +162,8 @@ class SingleIntegrator(Dynamics):
         if self.norm == "box":
             return super().clip_control(u)
         xp = namespace(u)
-        n = xp.sqrt((u * u).sum(-1, keepdims=True) if xp is np else (u * u).sum(-1, keepdim=True))
-        scale = xp.where(n > self.max_speed, self.max_speed / xp.where(n > 0, n, xp.ones_like(n)), xp.ones_like(n))
-        return u * scale
+        n2 = clamp_min((u * u).sum(-1)[..., None], self.max_speed**2)
+        return u * (self.max_speed / xp.sqrt(n2))
 
     def _f(self, x, u):
         return u + 0.0 * x
@@ -191,11 +191,11 @@ class DubinsBoat(Dynamics):
         if not self.max_turn_rate > 0 or not math.isfinite(self.max_turn_rate):
             raise ValueError(f"max_turn_rate must be positive and finite, got {self.max_turn_rate!r}")
 
-    @property
+    @cached_property
     def u_low(self):
         return np.array([-self.max_turn_rate])
 
-    @property
+    @cached_property
     def u_high(self):
         return np.array([self.max_turn_rate])
 
@@ -239,11 +239,11 @@ class PlanarQuadrotor(Dynamics):
         if 2 * t <= self.mass * self.gravity:
             raise ValueError(f"max_rotor_thrust={t!r} cannot hover a {self.mass!r} kg vehicle")
 
-    @property
+    @cached_property
     def u_low(self):
         return np.array([0.0, -self.arm * self.max_rotor_thrust])
 
-    @property
+    @cached_property
     def u_high(self):
         return np.array([2.0 * self.max_rotor_thrust, self.arm * self.max_rotor_thrust])
 

@@ -136,6 +136,7 @@ class CoverageModel:
         self.dynamics = config.make_dynamics()
         self.sensor = config.make_sensor()
         self.state_low, self.state_high = self._state_bounds()
+        self._pos_low, self._pos_high = self.grid.low, self.grid.high
         self._obs_low = self.state_low.astype(np.float32)
         self._obs_high = self.state_high.astype(np.float32)
 
@@ -174,7 +175,7 @@ class CoverageModel:
         Single integrator: velocity ``max_speed * a``, then limited to speed ``max_speed``. Dubins: turn
         rate ``max_turn_rate * a``.
         """
-        a = np.clip(action, -1.0, 1.0)
+        a = np.minimum(np.maximum(action, -1.0), 1.0)  # np.clip is slow on tiny arrays
         return self.dynamics.clip_control(a * self.dynamics.u_high)
 
     def step(self, state: CoverageState, action: np.ndarray):
@@ -189,37 +190,47 @@ class CoverageModel:
         x = state.x
         q = update_clarity_map(state.q, cfg.Q, x, self.sensor, self.grid, cfg.dt)
         x = self.dynamics.step(x, self.control(action), cfg.dt)
-        x[:, :2] = np.clip(x[:, :2], self.grid.low, self.grid.high)
-        err = q - state.q_target
-        deficit_map = np.maximum(-err, 0.0)
-        deficit = deficit_map.mean((-2, -1))
-        reward = state.deficit - deficit
+        x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
         step = state.step + 1
-        terminated = ~(err < 0).any((-2, -1)) if cfg.terminate_at_target else np.zeros(len(step), bool)
+        metrics = coverage_metrics(q, state.q_target, step * cfg.dt)
+        deficit = metrics["mean_deficit"]
+        reward = state.deficit - deficit
+        if cfg.terminate_at_target:
+            terminated = metrics["fraction_at_target"] >= 1.0
+        else:
+            terminated = np.zeros(len(step), bool)
         truncated = step >= cfg.n_steps
-        metrics = {
-            "mean_deficit": deficit,
-            "mean_error": err.mean((-2, -1)),
-            "fraction_at_target": (err >= 0).mean((-2, -1)),
-            "t": step * cfg.dt,
-        }
         return CoverageState(x, q, state.q_target, step, deficit), reward, terminated, truncated, metrics
 
     def observe(self, state: CoverageState) -> dict:
         return OBS_TYPES[self.config.obs_type].observe(self, state)
 
     def metrics(self, state: CoverageState) -> dict:
-        err = state.q - state.q_target
-        return {
-            "mean_deficit": state.deficit,
-            "mean_error": err.mean((-2, -1)),
-            "fraction_at_target": (err >= 0).mean((-2, -1)),
-            "t": state.step * self.config.dt,
-        }
+        return coverage_metrics(state.q, state.q_target, state.step * self.config.dt)
+
+
+def coverage_metrics(q, q_target, t) -> dict:
+    """Per-env metrics of maps ``(B, nx, ny)``: ``mean_deficit`` (mean of ``max(q_T - q, 0)``),
+    ``mean_error`` (mean of ``q - q_T``), ``fraction_at_target`` (share of cells with ``q >= q_T``), ``t``.
+
+    One fused pass over the flattened maps (the env's hot path); agrees with
+    :func:`clarity_gym.grid.mean_deficit`, :func:`~clarity_gym.grid.mean_error` and
+    :func:`~clarity_gym.grid.fraction_at_target`.
+    """
+    B = q.shape[0]
+    d = (q_target - q).reshape(B, -1)
+    n = d.shape[1]
+    below = (d > 0).sum(1)
+    return {
+        "mean_deficit": np.maximum(d, 0.0).sum(1) / n,
+        "mean_error": d.sum(1) / -n,
+        "fraction_at_target": 1.0 - below / n,
+        "t": t,
+    }
 
 
 def _mean_deficit(q, q_target):
-    return np.maximum(q_target - q, 0.0).mean((-2, -1))
+    return coverage_metrics(q, q_target, None)["mean_deficit"]
 
 
 # ------------------------------------------------------------------------------- observation types
@@ -241,7 +252,7 @@ class DictObservation:
     def observe(model: CoverageModel, state: CoverageState) -> dict:
         x = state.x.astype(np.float32)
         # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
-        np.clip(x, model._obs_low, model._obs_high, out=x)
+        np.minimum(np.maximum(x, model._obs_low, out=x), model._obs_high, out=x)
         return {"state": x, "clarity": state.q.astype(np.float32), "target": state.q_target.astype(np.float32)}
 
 
