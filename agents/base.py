@@ -1,0 +1,160 @@
+"""The policy contract shared by every baseline and RL agent, and the name -> policy registry.
+
+A policy sees exactly what the env observes and answers Stable-Baselines3's
+``predict(observation, state=None, episode_start=None, deterministic=True) -> (action, state)`` for a
+single observation or a batch (leading axis), so tools treat baselines and SB3 models alike.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Callable
+
+import numpy as np
+from gymnasium import spaces
+
+__all__ = ["Policy", "POLICIES", "register_policy", "make_policy", "is_batched", "batch_obs", "unbatch_obs"]
+
+
+def is_batched(observation, observation_space: spaces.Space) -> bool:
+    """True if ``observation`` has a leading batch axis relative to ``observation_space``."""
+    if isinstance(observation_space, spaces.Dict):
+        key = next(iter(observation_space.spaces))
+        return is_batched(observation[key], observation_space[key])
+    return np.ndim(observation) == len(observation_space.shape) + 1
+
+
+def batch_obs(observation, observation_space: spaces.Space):
+    """Add a leading batch axis of 1 (dicts of arrays too)."""
+    if isinstance(observation_space, spaces.Dict):
+        return {k: np.asarray(v)[None] for k, v in observation.items()}
+    return np.asarray(observation)[None]
+
+
+def unbatch_obs(observation, i: int = 0):
+    """Row ``i`` of a batched observation (dicts of arrays too)."""
+    if isinstance(observation, dict):
+        return {k: v[i] for k, v in observation.items()}
+    return observation[i]
+
+
+class Policy:
+    """Base class: subclasses implement :meth:`act` on batches and, if stateful, :meth:`initial_state`.
+
+    Recurrent state (a greedy target, an ergodic time average, ...) is a dict of arrays with a leading
+    batch axis. ``predict`` uses the ``state`` passed in and returns the updated one (SB3's contract);
+    with ``state=None`` it keeps the state inside the policy, so a plain ``predict(obs)`` loop works too.
+    ``episode_start`` (bools, one per env) resets those rows. :meth:`reset` forgets the internal state.
+    """
+
+    #: Registry name; set by :func:`register_policy`.
+    name: str = "policy"
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, config: Any = None):
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.config = config
+        self._state = None
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "Policy":
+        """Build from an env (or vector env): its spaces and its config (``env.unwrapped.config``)."""
+        obs_space = getattr(env, "single_observation_space", env.observation_space)
+        act_space = getattr(env, "single_action_space", env.action_space)
+        config = getattr(env.unwrapped, "config", None) if hasattr(env, "unwrapped") else None
+        if config is None:
+            config = getattr(env, "config", None)
+        return cls(obs_space, act_space, config, **kwargs)
+
+    # -- to implement ---------------------------------------------------------------------------
+    def initial_state(self, batch_size: int):
+        """Recurrent state for ``batch_size`` fresh episodes (``None`` for a stateless policy)."""
+        return None
+
+    def act(self, observation, state, deterministic: bool = True):
+        """Batched observation -> ``(actions (B, m), new state)``."""
+        raise NotImplementedError
+
+    # -- contract -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the internal recurrent state (the next ``predict(obs)`` starts a new episode)."""
+        self._state = None
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        batched = is_batched(observation, self.observation_space)
+        obs = observation if batched else batch_obs(observation, self.observation_space)
+        first = next(iter(obs.values())) if isinstance(obs, dict) else obs
+        B = len(first)
+        internal = state is None
+        st = self._state if internal else state
+        if st is None or _batch_size(st) != B:
+            st = self.initial_state(B)
+        elif episode_start is not None and np.any(episode_start):
+            st = _reset_rows(st, self.initial_state(B), np.asarray(episode_start, dtype=bool).reshape(B))
+        actions, st = self.act(obs, st, deterministic)
+        actions = np.asarray(actions, dtype=self.action_space.dtype).reshape(B, *self.action_space.shape)
+        if internal:
+            self._state = st
+        return (actions if batched else actions[0]), st
+
+
+def _batch_size(state) -> int:
+    if state is None:
+        return -1
+    if isinstance(state, dict):
+        return len(next(iter(state.values())))
+    return len(state)
+
+
+def _reset_rows(state, fresh, rows):
+    if state is None:
+        return None
+    if isinstance(state, dict):
+        out = {}
+        for k, v in state.items():
+            v = np.array(v, copy=True)
+            v[rows] = fresh[k][rows]
+            out[k] = v
+        return out
+    state = np.array(state, copy=True)
+    state[rows] = fresh[rows]
+    return state
+
+
+# ------------------------------------------------------------------------------------- registry
+#: name -> factory ``f(env, arg: str | None, **kwargs) -> Policy``; or a "module:attr" string that
+#: resolves to such a factory on first use (keeps heavy imports lazy).
+POLICIES: dict[str, Callable | str] = {}
+
+
+def register_policy(name: str, factory: Callable | str | None = None):
+    """Register ``factory`` under ``name``; usable as a decorator on a :class:`Policy` subclass
+    (then ``factory(env, arg, **kw) = cls.from_env(env, **kw)``)."""
+
+    def deco(obj):
+        if isinstance(obj, type) and issubclass(obj, Policy):
+            obj.name = name
+            POLICIES[name] = lambda env, arg=None, **kw: obj.from_env(env, **kw)
+        else:
+            POLICIES[name] = obj
+        return obj
+
+    if factory is not None:
+        return deco(factory)
+    return deco
+
+
+def make_policy(spec: str, env, **kwargs) -> Policy:
+    """Policy from a spec ``"name"`` or ``"name:arg"`` (e.g. ``"greedy"``, ``"ppo:model.zip"``).
+
+    Raises ``ValueError`` naming the spec when the name is not registered.
+    """
+    name, _, arg = spec.partition(":")
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {spec!r}; registered: {sorted(POLICIES)}")
+    factory = POLICIES[name]
+    if isinstance(factory, str):
+        mod, _, attr = factory.partition(":")
+        factory = getattr(importlib.import_module(mod), attr)
+        POLICIES[name] = factory
+    return factory(env, arg or None, **kwargs)
