@@ -122,8 +122,9 @@ def _reset_rows(state, fresh, rows):
 
 
 # ------------------------------------------------------------------------------------- registry
-#: name -> factory ``f(env, arg: str | None, **kwargs) -> Policy``; or a "module:attr" string that
-#: resolves to such a factory on first use (keeps heavy imports lazy).
+#: name -> factory ``f(env, arg: str | None, **kwargs) -> Policy``; or a ``"module:attr"`` string naming
+#: such a factory or a :class:`Policy` subclass, resolved on first use (keeps heavy imports lazy).
+#: Built-in policies are registered in ``agents/__init__.py`` with such strings.
 POLICIES: dict[str, Callable | str] = {}
 
 
@@ -156,5 +157,9 @@ def make_policy(spec: str, env, **kwargs) -> Policy:
     if isinstance(factory, str):
         mod, _, attr = factory.partition(":")
         factory = getattr(importlib.import_module(mod), attr)
+        if isinstance(factory, type) and issubclass(factory, Policy):
+            cls = factory
+            cls.name = name
+            factory = lambda env, arg=None, **kw: cls.from_env(env, **kw)  # noqa: E731
         POLICIES[name] = factory
     return factory(env, arg or None, **kwargs)
