@@ -145,7 +145,8 @@ def closed_form_clarity(t, q0, C, R, Q):
     g1 = q_inf - q0
     g2 = g1 * (k - 1.0)
     g3 = (k - 1.0) * q0 - k
-    return q_inf * (1.0 + 2.0 * g1 / (g2 + g3 * xp.exp(2.0 * k * Q * t)))
+    with np.errstate(over="ignore"):  # exp overflows to inf for large t: the limit q_inf is right
+        return q_inf * (1.0 + 2.0 * g1 / (g2 + g3 * xp.exp(2.0 * k * Q * t)))
 
 
 def steady_state_clarity(gamma, Q):
