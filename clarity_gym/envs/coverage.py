@@ -20,7 +20,7 @@ from ..grid import Grid, update_clarity_map
 from ..sensing import ConstantNoise, DiskFootprint, GaussianFootprint
 from ..targets import TARGETS, make_target
 
-__all__ = ["CoverageConfig", "CoverageModel", "CoverageState", "ClarityCoverageEnv"]
+__all__ = ["CoverageConfig", "CoverageModel", "CoverageState", "ClarityCoverageEnv", "obs_maps", "coverage_metrics"]
 
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
 SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type"})
@@ -235,11 +235,15 @@ def _mean_deficit(q, q_target):
 
 # ------------------------------------------------------------------------------- observation types
 class DictObservation:
-    """``{"state": robot state, "clarity": q map, "target": q_T map}``, float32, maps ``(nx, ny)``."""
+    """``{"state": robot state, "clarity": q map, "target": q_T map}``, float32.
+
+    The maps are flattened to vectors of ``nx * ny`` (C order of ``[ix, iy]``) so that every SB3 policy
+    and checker accepts them; :func:`obs_maps` reshapes them back to ``(..., nx, ny)``.
+    """
 
     @staticmethod
     def space(model: CoverageModel) -> spaces.Dict:
-        shape = model.grid.shape
+        shape = (model.grid.shape[0] * model.grid.shape[1],)
         return spaces.Dict(
             {
                 "state": spaces.Box(model.state_low.astype(np.float32), model.state_high.astype(np.float32), dtype=np.float32),
@@ -253,7 +257,19 @@ class DictObservation:
         x = state.x.astype(np.float32)
         # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
         np.minimum(np.maximum(x, model._obs_low, out=x), model._obs_high, out=x)
-        return {"state": x, "clarity": state.q.astype(np.float32), "target": state.q_target.astype(np.float32)}
+        B = len(x)
+        return {
+            "state": x,
+            "clarity": state.q.reshape(B, -1).astype(np.float32),
+            "target": state.q_target.reshape(B, -1).astype(np.float32),
+        }
+
+
+def obs_maps(observation: dict, grid_shape) -> tuple[np.ndarray, np.ndarray]:
+    """``(q, q_T)`` maps of shape ``(..., nx, ny)`` from a (possibly batched) dict observation."""
+    q = np.asarray(observation["clarity"])
+    t = np.asarray(observation["target"])
+    return q.reshape(*q.shape[:-1], *grid_shape), t.reshape(*t.shape[:-1], *grid_shape)
 
 
 #: Observation types by name (``obs_type`` config key). Each has ``space(model)`` and ``observe(model, state)``
@@ -276,12 +292,15 @@ class ClarityCoverageEnv(gym.Env):
     to ``max_speed``. Out-of-box actions are clipped; NaN or inf raise ``ValueError``. Dubins:
     ``Box(-1, 1, (1,))``, the turn rate as a fraction of ``max_turn_rate``.
 
-    ## Observation space (``obs_type="dict"``)
+    ## Observation space (``obs_type="dict"``), float32
     | key       | space                                   | meaning                           |
     |-----------|-----------------------------------------|-----------------------------------|
     | `state`   | `Box(grid low, grid high, (2,))` (Dubins: `(3,)`, heading in [-pi, pi]) | robot state |
-    | `clarity` | `Box(0, 1, (nx, ny))`                   | current clarity q, indexed [ix, iy] |
-    | `target`  | `Box(0, 1, (nx, ny))`                   | target clarity q_T                |
+    | `clarity` | `Box(0, 1, (nx * ny,))`                 | current clarity q, the [ix, iy] map flattened (C order) |
+    | `target`  | `Box(0, 1, (nx * ny,))`                 | target clarity q_T, flattened likewise |
+
+    Maps are flat so SB3's policies and ``check_env`` take them as they are; ``obs_maps(obs, grid_shape)``
+    reshapes them to ``(nx, ny)``.
 
     ## Reward
     The per-step decrease of the mean clarity deficit ``D = mean_p max(q_T(p) - q(p), 0)``; an episode's
