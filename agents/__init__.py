@@ -3,4 +3,9 @@
 
 from .base import POLICIES, Policy, make_policy, register_policy
 
+# Coverage baselines (paper Fig. 2): controllers A, B, C.
+register_policy("greedy", "agents.greedy:make_greedy")
+register_policy("ergodic-uniform", "agents.ergodic:make_ergodic_uniform")
+register_policy("ergodic-clarity", "agents.ergodic:make_ergodic_clarity")
+
 __all__ = ["POLICIES", "Policy", "make_policy", "register_policy"]

@@ -10,6 +10,7 @@ import sys
 #: Subcommand modules, in ``--help`` order.
 COMMANDS = [
     "clarity_gym.commands.demo",
+    "clarity_gym.commands.evaluate",
 ]
 
 

@@ -1,0 +1,248 @@
+"""Ergodic coverage by spectral multiscale coverage (SMC; Mathew & Mezic, Physica D 240, 2011), first-order
+dynamics, with the paper's clarity-based target density (Fig. 2, controllers B and C).
+
+* Basis: ``f_k(x) = prod_i cos(k_i (x_i - lo_i)) / h_k`` with wave numbers ``k_i = K_i pi / L_i``,
+  ``K_i = 0 .. modes_i - 1``, and ``h_k`` making each ``f_k`` unit-norm on the rectangle.
+* Ergodic metric: ``Phi(t) = sum_k Lambda_k (c_k(t) - mu_k)^2`` with time averages
+  ``c_k(t) = (1/t) int_0^t f_k(x(s)) ds``, target coefficients ``mu_k = <mu, f_k>`` and Sobolev weights
+  ``Lambda_k = (1 + |k|^2)^(-s)``, ``s = (n + 1) / 2 = 3/2``.
+* Feedback: ``S_k = t (c_k - mu_k)``, ``B = sum_k Lambda_k S_k grad f_k(x)``, ``u = -u_max B / |B|``.
+* A fixed small rotation of ``u`` (``twist``) breaks the mirror symmetry of a square (see ErgodicPolicy).
+* Walls: the cosine basis is the even extension of the rectangle, so a trajectory reflected at a wall has
+  the same coefficients as the unconstrained one; a step that would leave the domain is reflected back in
+  (``wall="reflect"``). ``wall="clip"`` is the naive law (the env clips the position, and with a very uneven
+  target the robot can stay pinned at a wall where the normal component of ``grad f_k`` vanishes).
+* Target density: ``uniform`` (controller B) or ``clarity`` (controller C): ``mu(p)`` proportional to the
+  time a cell under the sensor needs to rise from its clarity to its target,
+  :func:`clarity_gym.clarity.time_to_clarity` (the inverse of eq. closed_form_clarity).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from clarity_gym.clarity import steady_state_clarity, time_to_clarity
+from clarity_gym.envs.coverage import obs_maps
+from clarity_gym.grid import Grid
+
+from ._coverage import CoverageSetup, parse_options
+from .base import Policy
+
+__all__ = [
+    "CosineBasis",
+    "ErgodicPolicy",
+    "clarity_time_density",
+    "ergodic_metric",
+    "make_ergodic_clarity",
+    "make_ergodic_uniform",
+]
+
+
+def ergodic_metric(c, mu, weights):
+    """``Phi = sum_k Lambda_k (c_k - mu_k)^2`` over the last two (mode) axes."""
+    d = c - mu
+    return (weights * d * d).sum((-2, -1))
+
+
+def clarity_time_density(q, q_target, gamma, Q, cap: float = 0.99):
+    """Time each cell needs under the sensor to rise from ``q`` to ``q_T`` (the paper's time allocation).
+
+    ``time_to_clarity(q, min(q_T, cap * q_inf), gamma, Q)`` with ``q_inf`` the steady-state clarity: cells
+    already at or above target get 0; targets at or above what the sensor can reach are capped at
+    ``cap * q_inf``, so every weight is finite. Broadcasts over leading batch axes.
+    """
+    if not 0 < cap < 1:
+        raise ValueError(f"cap must lie in (0, 1), got {cap!r}")
+    q_inf = steady_state_clarity(gamma, Q)
+    goal = np.minimum(np.asarray(q_target, dtype=np.float64), cap * q_inf)
+    return np.asarray(time_to_clarity(np.asarray(q, dtype=np.float64), goal, gamma, Q))
+
+
+class CosineBasis:
+    """The SMC cosine basis on the rectangle of ``grid``, ``modes = (K1, K2)`` wave numbers per axis."""
+
+    def __init__(self, grid: Grid, modes, s: float = 1.5):
+        K = (int(modes), int(modes)) if np.ndim(modes) == 0 else tuple(int(m) for m in modes)
+        if len(K) != 2 or min(K) < 1 or any(k != m for k, m in zip(K, np.broadcast_to(modes, 2))):
+            raise ValueError(f"modes must be a positive integer or a pair of them, got {modes!r}")
+        if not s > 0:
+            raise ValueError(f"Sobolev exponent s must be > 0, got {s!r}")
+        self.grid, self.modes, self.s = grid, K, float(s)
+        self.low = grid.low
+        L = grid.high - grid.low
+        self.wx = np.arange(K[0]) * math.pi / L[0]
+        self.wy = np.arange(K[1]) * math.pi / L[1]
+        # ||prod cos(k_i x_i)||^2 = prod L_i (1/2 if k_i > 0 else 1)
+        hx = np.where(np.arange(K[0]) > 0, L[0] / 2, L[0])
+        hy = np.where(np.arange(K[1]) > 0, L[1] / 2, L[1])
+        self.h = np.sqrt(hx[:, None] * hy[None, :])
+        self.weights = (1.0 + self.wx[:, None] ** 2 + self.wy[None, :] ** 2) ** (-self.s)
+
+    def __call__(self, p):
+        """``f_k(p)`` for points ``(..., 2)`` -> ``(..., K1, K2)``."""
+        p = np.asarray(p, dtype=np.float64) - self.low
+        return np.cos(p[..., 0, None] * self.wx)[..., :, None] * np.cos(p[..., 1, None] * self.wy)[..., None, :] / self.h
+
+    def coefficients(self, density):
+        """``mu_k = int mu f_k`` of a density that is constant on each cell (``(..., nx, ny)``, any scale;
+        normalised here to integrate to 1; an all-zero map counts as uniform). Exact cell integrals."""
+        d = np.asarray(density, dtype=np.float64)
+        total = d.sum((-2, -1), keepdims=True)
+        d = np.where(total > 0, d / np.where(total > 0, total, 1.0), 1.0 / (d.shape[-1] * d.shape[-2]))
+        (x0, _), (y0, _) = self.grid.bounds
+        xs, ys = self.grid.axes()
+        dx, dy = self.grid.cell_size
+        # cell average of cos(w (x - x0)) = cos(w (xc - x0)) sinc(w dx / 2)
+        ex = np.cos(np.outer(xs - x0, self.wx)) * np.sinc(self.wx * dx / (2 * math.pi))  # (nx, K1)
+        ey = np.cos(np.outer(ys - y0, self.wy)) * np.sinc(self.wy * dy / (2 * math.pi))  # (ny, K2)
+        return np.einsum("...ij,ik,jl->...kl", d, ex, ey) / self.h
+
+    def uniform_coefficients(self):
+        """Coefficients of the uniform density: ``1 / sqrt(area)`` at ``k = 0``, zero elsewhere."""
+        mu = np.zeros(self.modes)
+        mu[0, 0] = 1.0 / self.h[0, 0]
+        return mu
+
+
+class ErgodicPolicy(Policy):
+    """SMC ergodic coverage (controllers B and C of the paper's Fig. 2).
+
+    Recurrent state per row: ``C`` (time integrals ``int f_k(x) dt``), ``t``, ``mu`` (target
+    coefficients), ``last`` (previous velocity, used when ``B`` vanishes) and ``since`` (time since the
+    target was computed). The target is computed from the first observation of an episode (the prior map)
+    and, with ``refresh > 0``, recomputed every ``refresh`` seconds from the current map; each refresh
+    restarts the time averages, so the robot then covers what is still missing.
+
+    Options (spec ``"ergodic-clarity:modes=10,refresh=5"``): ``modes`` (per axis, default 5, SPEC section 4),
+    ``s`` (Sobolev exponent, 1.5), ``wall`` (``reflect`` or ``clip``), ``refresh`` (seconds, ``None``: once),
+    ``cap`` (clarity target cap as a fraction of ``q_inf``), ``twist`` (radians, 0.01).
+
+    ``twist`` rotates the feedback direction by a fixed small angle. On a square with a uniform target and
+    a start on the diagonal (the paper's setup), SMC is mirror-symmetric and its trajectory never leaves
+    the diagonal; the rotation breaks that symmetry and keeps ``cos(twist)`` (0.99995) of the descent rate
+    of ``sum Lambda_k S_k^2``.
+    """
+
+    OPTIONS = {"modes": 5, "s": 1.5, "wall": "reflect", "refresh": None, "cap": 0.99, "twist": 0.01}
+
+    def __init__(
+        self,
+        observation_space,
+        action_space,
+        config=None,
+        target: str = "clarity",
+        modes=5,
+        s: float = 1.5,
+        wall: str = "reflect",
+        refresh: float | None = None,
+        cap: float = 0.99,
+        twist: float = 0.01,
+    ):
+        super().__init__(observation_space, action_space, config)
+        if target not in ("uniform", "clarity"):
+            raise ValueError(f"ergodic target must be 'uniform' or 'clarity', got {target!r}")
+        if wall not in ("reflect", "clip"):
+            raise ValueError(f"ergodic option 'wall' must be 'reflect' or 'clip', got {wall!r}")
+        if refresh is not None and not (isinstance(refresh, (int, float)) and refresh >= 0):
+            raise ValueError(f"ergodic option 'refresh' must be None or seconds >= 0, got {refresh!r}")
+        if not 0 < cap < 1:
+            raise ValueError(f"ergodic option 'cap' must lie in (0, 1), got {cap!r}")
+        self.setup = CoverageSetup.from_config(config, f"ergodic-{target}")
+        self.target, self.wall, self.cap = target, wall, float(cap)
+        self.refresh = float(refresh) if refresh else None
+        self.basis = CosineBasis(self.setup.grid, modes, s)
+        b = self.basis
+        self._lam_h = b.weights / b.h  # Lambda_k / h_k
+        self._wx, self._wy = b.wx, b.wy
+        self._low, self._high = self.setup.grid.low, self.setup.grid.high
+        c, sn = math.cos(twist), math.sin(twist)
+        self._rot = np.array([[c, sn], [-sn, c]]) if twist else None  # u @ rot: u rotated by +twist
+
+    # -- target ---------------------------------------------------------------------------------
+    def target_density(self, q, q_target):
+        """The (unnormalised) target density on the cells for maps ``(B, nx, ny)``."""
+        if self.target == "uniform":
+            return np.ones(np.shape(q))
+        return clarity_time_density(q, q_target, self.setup.gamma, self.setup.Q, self.cap)
+
+    def target_coefficients(self, q, q_target):
+        if self.target == "uniform":
+            return np.broadcast_to(self.basis.uniform_coefficients(), (len(q), *self.basis.modes)).copy()
+        return self.basis.coefficients(self.target_density(q, q_target))
+
+    # -- contract -------------------------------------------------------------------------------
+    def initial_state(self, batch_size: int):
+        K = self.basis.modes
+        return {
+            "C": np.zeros((batch_size, *K)),
+            "t": np.zeros(batch_size),
+            "mu": np.zeros((batch_size, *K)),
+            "last": np.zeros((batch_size, 2)),
+            "since": np.full(batch_size, np.inf),
+        }
+
+    def ergodic_metric(self, state) -> np.ndarray:
+        """``Phi(t)`` of each row's trajectory so far (``inf`` before the first step)."""
+        t = state["t"]
+        c = state["C"] / np.where(t > 0, t, 1.0)[:, None, None]
+        return np.where(t > 0, ergodic_metric(c, state["mu"], self.basis.weights), np.inf)
+
+    def act(self, observation, state, deterministic: bool = True):
+        x = np.asarray(observation["state"], dtype=np.float64)
+        st = {k: v.copy() for k, v in state.items()}
+        new = (st["t"] == 0) | (st["since"] >= self.refresh if self.refresh else st["t"] == 0)
+        if np.any(new):
+            q, qt = obs_maps(observation, self.setup.grid.shape)
+            q, qt = q[new].astype(np.float64), qt[new].astype(np.float64)
+            st["mu"][new] = self.target_coefficients(q, qt)
+            st["C"][new] = 0.0
+            st["t"][new] = 0.0
+            st["since"][new] = 0.0
+        u = self.smc_step(x[:, :2], st)
+        return self.setup.velocity_to_action(u, x), st
+
+    def smc_step(self, pos, st):
+        """One SMC update in place on ``st`` for robot positions ``pos (B, 2)``; returns velocities ``(B, 2)``.
+
+        Adds ``f_k(x) dt`` to the time integrals (the env senses at ``x`` for the coming step) and returns
+        ``-u_max B / |B|`` with the wall rule applied.
+        """
+        dt, umax = self.setup.dt, self.setup.max_speed
+        p = pos - self._low
+        ax = p[:, 0:1] * self._wx
+        ay = p[:, 1:2] * self._wy
+        cx, sx, cy, sy = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay)
+        C = st["C"]
+        C += (dt / self.basis.h) * (cx[:, :, None] * cy[:, None, :])
+        t = st["t"]
+        t += dt
+        st["since"] += dt
+        W = self._lam_h * (C - t[:, None, None] * st["mu"])  # Lambda_k S_k / h_k
+        Wy = np.matmul(W, cy[:, :, None])[:, :, 0]  # (B, K1)
+        Wsy = np.matmul(W, (sy * self._wy)[:, :, None])[:, :, 0]
+        b = np.stack([-(Wy * sx * self._wx).sum(1), -(Wsy * cx).sum(1)], 1)  # B = sum Lambda S grad f
+        nb = np.sqrt((b * b).sum(1, keepdims=True))
+        u = np.where(nb > 1e-12, -umax * b / np.where(nb > 1e-12, nb, 1.0), st["last"])
+        if self._rot is not None:
+            u = u @ self._rot
+        if self.wall == "reflect":
+            y = pos + u * dt
+            y = np.where(y < self._low, 2 * self._low - y, y)
+            y = np.where(y > self._high, 2 * self._high - y, y)
+            u = (y - pos) / dt
+        st["last"] = u
+        return u
+
+
+def make_ergodic_uniform(env, arg=None, **kwargs) -> ErgodicPolicy:
+    """Registry factory for controller B: ``"ergodic-uniform"`` or ``"ergodic-uniform:modes=10"``."""
+    opts = {**parse_options(arg, ErgodicPolicy.OPTIONS, "ergodic-uniform"), **kwargs}
+    return ErgodicPolicy.from_env(env, target="uniform", **opts)
+
+
+def make_ergodic_clarity(env, arg=None, **kwargs) -> ErgodicPolicy:
+    """Registry factory for controller C: ``"ergodic-clarity"`` or ``"ergodic-clarity:refresh=5"``."""
+    opts = {**parse_options(arg, ErgodicPolicy.OPTIONS, "ergodic-clarity"), **kwargs}
+    return ErgodicPolicy.from_env(env, target="clarity", **opts)

@@ -1,0 +1,91 @@
+"""``clarity-gym evaluate``: run registered policies on the same fixed seeds of an env, headless; print a
+table of final and time-averaged mean(q - q_T) and mean deficit with 95% CIs; write a per-step CSV and a
+PNG of mean(q - q_T) over time."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+DEFAULT_POLICIES = "greedy,ergodic-uniform,ergodic-clarity"
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "evaluate",
+        help="run policies on fixed seeds: table with 95%% CIs, per-step CSV, PNG (the main job)",
+        description=__doc__.split("\n\n")[0].replace("``", "'"),
+    )
+    p.add_argument("--env", default="ClarityCoverage-v0", help="env id (default: %(default)s)")
+    p.add_argument(
+        "--policies",
+        default=DEFAULT_POLICIES,
+        help="comma-separated policy specs 'name' or 'name:key=value,...' of agents.POLICIES "
+        "(default: %(default)s)",
+    )
+    p.add_argument("--seeds", type=int, default=5, help="number of seeds (default: %(default)s)")
+    p.add_argument("--seed-start", type=int, default=0, help="first seed (default: %(default)s)")
+    p.add_argument("--steps", type=int, default=None, help="max steps per episode (default: the whole episode)")
+    p.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="env config overrides, e.g. terminate_at_target=False start=random",
+    )
+    p.add_argument("--out", type=Path, default=Path("outputs/evaluate"), help="output folder (default: %(default)s)")
+    p.add_argument("--metric", default=None, help="metric to plot (default: mean_error when recorded)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from agents import POLICIES
+    from clarity_gym.evaluation import (
+        evaluate,
+        format_table,
+        parse_env_kwargs,
+        plot_metric,
+        split_policy_specs,
+        summary_rows,
+        write_csv,
+    )
+
+    specs = split_policy_specs(args.policies)
+    unknown = [s for s in specs if s.partition(":")[0] not in POLICIES]
+    if unknown:
+        print(f"error: unknown policies {unknown}; registered: {sorted(POLICIES)}", file=sys.stderr)
+        return 2
+    if args.seeds < 1:
+        print(f"error: --seeds must be >= 1, got {args.seeds}", file=sys.stderr)
+        return 2
+    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    result = evaluate(args.env, specs, seeds, parse_env_kwargs(args.env_kwargs), args.steps, not args.no_progress)
+    if not result.runs:
+        print("interrupted before any run finished", file=sys.stderr)
+        return 130
+    rows = summary_rows(result)
+    n_steps = max(r.steps for r in result.runs)
+    print(f"env {args.env}  seeds {seeds[0]}..{seeds[-1]}  steps <= {n_steps}  overrides {result.env_kwargs or '{}'}")
+    print("final = at the last step, avg = time average over the episode; ± is the 95% CI half-width over seeds")
+    print(format_table(rows))
+    same = [
+        spec
+        for spec in result.policies
+        if len(result.runs_of(spec)) > 1
+        and all(
+            all(len(a) == len(b) and (a == b).all() for a, b in zip(r.metrics.values(), result.runs_of(spec)[0].metrics.values()))
+            for r in result.runs_of(spec)
+        )
+    ]
+    if same:
+        print(f"note: every seed gave the same episode for {same}: this env config does not randomise its "
+              "episodes (try --env-kwargs start=random or target=random)")
+    csv_path = write_csv(result, args.out / "metrics.csv")
+    metric = args.metric or next((m for m in ("mean_error", "mean_deficit") if m in result.metric_names), "return")
+    png_path = plot_metric(result, args.out / f"{metric}.png", metric)
+    print(f"wrote {csv_path}\nwrote {png_path}")
+    if result.interrupted:
+        print("interrupted: the table covers the finished runs only", file=sys.stderr)
+        return 130
+    return 0
