@@ -70,6 +70,15 @@ class Grid:
     def _axes(self) -> tuple[np.ndarray, np.ndarray]:
         return tuple(lo + (np.arange(n) + 0.5) * (hi - lo) / n for (lo, hi), n in zip(self.bounds, self.shape))
 
+    def _axes_on(self, device):
+        """:meth:`axes` as float64 torch tensors on ``device`` (cached per device)."""
+        cache = self.__dict__.setdefault("_axes_cache", {})
+        if device not in cache:
+            import torch
+
+            cache[device] = tuple(torch.as_tensor(a, dtype=torch.float64, device=device) for a in self._axes)
+        return cache[device]
+
     def centers(self) -> np.ndarray:
         """Cell centres, shape ``(nx, ny, 2)``."""
         return self._centers.copy()
@@ -130,11 +139,11 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
         rows = i0[:, None] + arange_like(wx, i0)[None]  # (B, wx)
         cols = j0[:, None] + arange_like(wy, j0)[None]  # (B, wy)
         win = (arange_like(B, i0)[:, None, None], rows[:, :, None], cols[:, None, :])
-        px = (x_lo + (rows + 0.5) * dx)[:, :, None]
-        py = (y_lo + (cols + 0.5) * dy)[:, None, :]
+        # Cell centres looked up (float64) from the grid's axes: bitwise the B == 1 path's centres.
+        ax, ay = grid._axes if xp is np else grid._axes_on(q.device)
+        px = ax[rows][:, :, None]
+        py = ay[cols][:, None, :]
         pts = xp.stack(np.broadcast_arrays(px, py) if xp is np else xp.broadcast_tensors(px, py), -1)
-        if xp is not np:
-            pts = pts.to(q.dtype)
     gamma = sensor.information_rate(x[:, None, None, :], pts)  # (B, wx, wy)
     out[win] = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt)
     return out

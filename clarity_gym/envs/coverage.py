@@ -24,6 +24,9 @@ __all__ = ["CoverageConfig", "CoverageModel", "CoverageState", "ClarityCoverageE
 
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
 SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type"})
+#: Keys used only by ``reset`` (the initial state and the target map): they may differ between the envs
+#: of one batch (:meth:`CoverageModel.reset_many`); every other key is shared by the batch.
+RESET_KEYS = frozenset({"start", "heading", "target", "target_kwargs", "q0"})
 
 
 @dataclass(frozen=True)
@@ -115,7 +118,11 @@ class CoverageConfig:
 
 @dataclass
 class CoverageState:
-    """Batched env state: robot states ``x (B, n)``, maps ``(B, nx, ny)``, step counters ``(B,)``."""
+    """Batched env state: robot states ``x (B, n)``, maps ``(B, nx, ny)``, step counters ``(B,)``.
+
+    numpy arrays, or torch tensors on one device for a model built with ``device=``; ``x`` and
+    ``deficit`` are float64, the maps have the model's ``dtype``.
+    """
 
     x: np.ndarray
     q: np.ndarray
@@ -128,10 +135,17 @@ class CoverageState:
 
 
 class CoverageModel:
-    """Pure functions of the coverage task for a config; every array has a leading batch axis ``B``."""
+    """Pure functions of the coverage task for a config; every array has a leading batch axis ``B``.
 
-    def __init__(self, config: CoverageConfig):
+    ``device=None`` (default): numpy arrays. ``device="cpu"``, ``"cuda"``, ... (or a ``torch.device``):
+    torch tensors on that device, the same equations through the numpy/torch-agnostic core.
+    ``dtype`` is the float type of the clarity and target maps (default float64; float32 halves the
+    memory traffic of large batches); robot states and the cached deficit stay float64.
+    """
+
+    def __init__(self, config: CoverageConfig, device=None, dtype=None):
         self.config = config
+        self.device, self.dtype = _backend_of(device, dtype)
         self.grid = config.grid
         self.dynamics = config.make_dynamics()
         self.sensor = config.make_sensor()
@@ -139,6 +153,23 @@ class CoverageModel:
         self._pos_low, self._pos_high = self.grid.low, self.grid.high
         self._obs_low = self.state_low.astype(np.float32)
         self._obs_high = self.state_high.astype(np.float32)
+        if self.xp is not np:
+            def t(a, dtype):
+                return self.xp.as_tensor(a, dtype=dtype, device=self.device)
+
+            f64, f32 = self.xp.float64, self.xp.float32
+            self._u_high_t = t(self.dynamics.u_high, f64)
+            self._pos_low_t, self._pos_high_t = t(self._pos_low, f64), t(self._pos_high, f64)
+            self._obs_low_t, self._obs_high_t = t(self._obs_low, f32), t(self._obs_high, f32)
+
+    @property
+    def xp(self):
+        """The array namespace of this model's states: ``numpy`` or ``torch``."""
+        if self.device is None:
+            return np
+        import torch
+
+        return torch
 
     def _state_bounds(self):
         lo, hi = self.grid.low, self.grid.high
@@ -155,7 +186,10 @@ class CoverageModel:
 
     # -- core -----------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, batch: int = 1) -> CoverageState:
-        cfg = self.config
+        """``batch`` initial states, every random draw from ``rng``."""
+        return self._on_backend(self._reset_numpy(rng, batch, self.config))
+
+    def _reset_numpy(self, rng, batch, cfg) -> CoverageState:
         n = self.dynamics.state_dim
         x = np.zeros((batch, n))
         if cfg.start == "random":
@@ -169,12 +203,68 @@ class CoverageModel:
         deficit = _mean_deficit(q, q_target)
         return CoverageState(x, q, q_target, np.zeros(batch, dtype=np.int64), deficit)
 
+    def reset_many(self, rngs, configs=None) -> CoverageState:
+        """One initial state per generator in ``rngs``; row ``i`` equals ``reset(rngs[i], 1)``.
+
+        ``configs`` (optional, one per row) are configs that differ from :attr:`config` only in
+        :data:`RESET_KEYS` (start, heading, target map, q0). Targets that do not depend on the random
+        generator (named ``strips``/``uniform`` or arrays) are built once per config.
+        """
+        B = len(rngs)
+        configs = [self.config] * B if configs is None else list(configs)
+        if len(configs) != B:
+            raise ValueError(f"reset_many needs one config per generator, got {len(configs)} for {B}")
+        n = self.dynamics.state_dim
+        x = np.zeros((B, n))
+        q = np.empty((B, *self.grid.shape))
+        q_target = np.empty((B, *self.grid.shape))
+        cache = {}
+        for i, (rng, cfg) in enumerate(zip(rngs, configs)):
+            if cfg is not self.config and _differs_outside_reset_keys(cfg, self.config):
+                raise ValueError(f"reset_many configs may differ only in {sorted(RESET_KEYS)}")
+            if cfg.start == "random":
+                x[i, :2] = rng.uniform(self.grid.low, self.grid.high, size=(1, 2))[0]
+            else:
+                x[i, :2] = cfg.start
+            if cfg.dynamics == "dubins":
+                x[i, 2] = cfg.heading
+            if isinstance(cfg.target, str) and cfg.target not in _RNG_FREE_TARGETS:
+                q_target[i] = make_target(cfg.target, self.grid, rng, **cfg.target_kwargs)
+            else:
+                if id(cfg) not in cache:
+                    cache[id(cfg)] = make_target(cfg.target, self.grid, rng, **cfg.target_kwargs)
+                q_target[i] = cache[id(cfg)]
+            q[i] = float(cfg.q0)
+        deficit = _mean_deficit(q, q_target)
+        return self._on_backend(CoverageState(x, q, q_target, np.zeros(B, dtype=np.int64), deficit))
+
+    def _on_backend(self, state: CoverageState) -> CoverageState:
+        """A float64 numpy state (from reset) moved to this model's backend and map dtype."""
+        if self.xp is np:
+            if self.dtype == np.float64:
+                return state
+            q, qt = state.q.astype(self.dtype), state.q_target.astype(self.dtype)
+            return CoverageState(state.x, q, qt, state.step, _mean_deficit(q, qt).astype(np.float64))
+        torch, dev = self.xp, self.device
+        q = torch.as_tensor(state.q, device=dev).to(self.dtype)
+        qt = torch.as_tensor(state.q_target, device=dev).to(self.dtype)
+        return CoverageState(
+            torch.as_tensor(state.x, dtype=torch.float64, device=dev),
+            q,
+            qt,
+            torch.as_tensor(state.step, device=dev),
+            _mean_deficit(q, qt).double(),
+        )
+
     def control(self, action: np.ndarray) -> np.ndarray:
         """Normalised action in ``[-1, 1]^m`` (clipped) to physical control.
 
         Single integrator: velocity ``max_speed * a``, then limited to speed ``max_speed``. Dubins: turn
         rate ``max_turn_rate * a``.
         """
+        if self.device is not None:
+            a = self.xp.as_tensor(action, dtype=self.xp.float64, device=self.device).clamp(-1.0, 1.0)
+            return self.dynamics.clip_control(a * self._u_high_t)
         a = np.minimum(np.maximum(action, -1.0), 1.0)  # np.clip is slow on tiny arrays
         return self.dynamics.clip_control(a * self.dynamics.u_high)
 
@@ -190,15 +280,18 @@ class CoverageModel:
         x = state.x
         q = update_clarity_map(state.q, cfg.Q, x, self.sensor, self.grid, cfg.dt)
         x = self.dynamics.step(x, self.control(action), cfg.dt)
-        x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
+        if self.device is None:
+            x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
+        else:
+            x[:, :2] = x[:, :2].clamp(self._pos_low_t, self._pos_high_t)
         step = state.step + 1
-        metrics = coverage_metrics(q, state.q_target, step * cfg.dt)
+        metrics = coverage_metrics(q, state.q_target, self._time(step))
         deficit = metrics["mean_deficit"]
         reward = state.deficit - deficit
         if cfg.terminate_at_target:
             terminated = metrics["fraction_at_target"] >= 1.0
         else:
-            terminated = np.zeros(len(step), bool)
+            terminated = step < 0  # all False, in the state's namespace
         truncated = step >= cfg.n_steps
         return CoverageState(x, q, state.q_target, step, deficit), reward, terminated, truncated, metrics
 
@@ -206,7 +299,11 @@ class CoverageModel:
         return OBS_TYPES[self.config.obs_type].observe(self, state)
 
     def metrics(self, state: CoverageState) -> dict:
-        return coverage_metrics(state.q, state.q_target, state.step * self.config.dt)
+        return coverage_metrics(state.q, state.q_target, self._time(state.step))
+
+    def _time(self, step):
+        """Elapsed time ``step * dt`` (float64)."""
+        return step * self.config.dt if self.device is None else step.double() * self.config.dt
 
 
 def coverage_metrics(q, q_target, t) -> dict:
@@ -215,22 +312,56 @@ def coverage_metrics(q, q_target, t) -> dict:
 
     One fused pass over the flattened maps (the env's hot path); agrees with
     :func:`clarity_gym.grid.mean_deficit`, :func:`~clarity_gym.grid.mean_error` and
-    :func:`~clarity_gym.grid.fraction_at_target`.
+    :func:`~clarity_gym.grid.fraction_at_target`. numpy arrays or torch tensors; the metrics are float64
+    whatever the maps' dtype.
     """
     B = q.shape[0]
     d = (q_target - q).reshape(B, -1)
     n = d.shape[1]
-    below = (d > 0).sum(1)
-    return {
-        "mean_deficit": np.maximum(d, 0.0).sum(1) / n,
-        "mean_error": d.sum(1) / -n,
-        "fraction_at_target": 1.0 - below / n,
-        "t": t,
-    }
+    if type(d).__module__.startswith("torch"):
+        below = (d > 0).sum(1)
+        error = d.sum(1).double() / -n
+        deficit = d.clamp_(min=0.0).sum(1).double() / n
+        return {"mean_deficit": deficit, "mean_error": error, "fraction_at_target": 1.0 - below / n, "t": t}
+    below = np.count_nonzero(d > 0, axis=1)
+    error = d.sum(1) / -n
+    deficit = np.maximum(d, 0.0, out=d).sum(1) / n  # d is a temporary: clamp it in place
+    if d.dtype != np.float64:
+        error, deficit = error.astype(np.float64), deficit.astype(np.float64)
+    return {"mean_deficit": deficit, "mean_error": error, "fraction_at_target": 1.0 - below / n, "t": t}
 
 
 def _mean_deficit(q, q_target):
     return coverage_metrics(q, q_target, None)["mean_deficit"]
+
+
+#: Target generators that never draw from the random generator (built once per config by reset_many).
+_RNG_FREE_TARGETS = frozenset({"strips", "uniform"})
+
+
+def _differs_outside_reset_keys(a: CoverageConfig, b: CoverageConfig) -> bool:
+    from dataclasses import fields
+
+    return any(getattr(a, f.name) != getattr(b, f.name) for f in fields(a) if f.name not in RESET_KEYS)
+
+
+def _backend_of(device, dtype):
+    """``(device, dtype)``: numpy (device None) or a torch device, and the validated map dtype."""
+    if device is None:
+        dt = np.dtype(np.float64 if dtype is None else dtype if not hasattr(dtype, "is_floating_point") else str(dtype).split(".")[-1])
+        if dt not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
+        return None, dt
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise ValueError(f"device must be None or a torch device, got {device!r}: {e}") from None
+    name = "float64" if dtype is None else str(np.dtype(dtype)) if not isinstance(dtype, torch.dtype) else str(dtype).split(".")[-1]
+    if name not in ("float32", "float64"):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
+    return dev, getattr(torch, name)
 
 
 # ------------------------------------------------------------------------------- observation types
@@ -254,10 +385,17 @@ class DictObservation:
 
     @staticmethod
     def observe(model: CoverageModel, state: CoverageState) -> dict:
+        B = len(state.x)
+        if model.device is not None:
+            f32 = model.xp.float32
+            return {
+                "state": state.x.to(f32).clamp_(model._obs_low_t, model._obs_high_t),
+                "clarity": state.q.reshape(B, -1).to(f32, copy=True),
+                "target": state.q_target.reshape(B, -1).to(f32, copy=True),
+            }
         x = state.x.astype(np.float32)
         # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
         np.minimum(np.maximum(x, model._obs_low, out=x), model._obs_high, out=x)
-        B = len(x)
         return {
             "state": x,
             "clarity": state.q.reshape(B, -1).astype(np.float32),

@@ -1,0 +1,385 @@
+"""Native batched ``ClarityCoverage-v0``: ``num_envs`` copies stepped together on one leading batch axis.
+
+``gym.make_vec("ClarityCoverage-v0", num_envs=N, **config)`` returns :class:`ClarityCoverageVectorEnv`.
+It runs the same functional core as the single env (:class:`~clarity_gym.envs.coverage.CoverageModel`:
+one ``step`` over a ``(B, nx, ny)`` batch of clarity maps), so for the same seeds and actions its
+observations, rewards, terminations, truncations and infos are those of ``N`` single envs in a
+``SyncVectorEnv`` (bitwise with ``dtype="float64"``; to float32 rounding with the default float32 maps).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..config import from_overrides
+from .coverage import RESET_KEYS, SPACE_KEYS, ClarityCoverageEnv, CoverageConfig, CoverageModel, CoverageState
+
+__all__ = ["ClarityCoverageVectorEnv"]
+
+_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(CoverageState))
+
+
+class ClarityCoverageVectorEnv(VectorEnv):
+    """``num_envs`` coverage tasks (see :class:`~clarity_gym.envs.coverage.ClarityCoverageEnv`) in one batch.
+
+    ## Arguments
+    ``ClarityCoverageVectorEnv(num_envs, config=None, *, device=None, dtype="float32",
+    autoreset_mode=AutoresetMode.NEXT_STEP, env_configs=None, chunk_size=None, max_episode_steps=None,
+    **overrides)``; ``gym.make_vec("ClarityCoverage-v0", num_envs=N, ...)`` passes the same keywords.
+
+    - ``config`` / ``overrides``: any field of :class:`~clarity_gym.envs.coverage.CoverageConfig`, shared
+      by every env (validated; unknown keys raise ``ValueError``).
+    - ``env_configs``: optional list of ``num_envs`` dicts of per-env overrides of the reset-time keys
+      ``start``, ``heading``, ``target``, ``target_kwargs``, ``q0`` (e.g. a different target map per env).
+    - ``device``: ``None`` (numpy arrays) or a torch device (``"cpu"``, ``"cuda"``, ...): the whole batch
+      lives there and :meth:`reset` / :meth:`step` return torch tensors on it (observations, rewards,
+      terminations, truncations and the info arrays); actions may be numpy arrays or tensors.
+    - ``dtype``: float type of the clarity/target maps, ``"float32"`` (default, half the memory traffic)
+      or ``"float64"`` (bitwise parity with the single env). Rewards and infos are float64 either way.
+    - ``autoreset_mode``: ``NEXT_STEP`` (Gymnasium's default: the step after an episode ends returns the
+      reset observation, zero reward and ``False`` flags, ignoring that env's action) or ``SAME_STEP``
+      (the ending step returns the reset observation and puts the last one in ``infos["final_obs"]``,
+      with ``infos["final_info"]``). ``metadata["autoreset_mode"]`` says which.
+    - ``chunk_size``: envs per core call (numpy default 128, so that a chunk's maps stay in cache
+      between the passes of one step; torch default: the whole batch).
+    - ``max_episode_steps``: optional extra step limit (truncation), like ``gym.make``'s ``TimeLimit``.
+
+    ## Seeding
+    Every env has its own ``np.random.Generator``: ``reset(seed=s)`` seeds env ``i`` with ``s + i``
+    (a list gives one seed per env, ``None`` entries keep that env's generator), exactly as
+    ``SyncVectorEnv`` seeds its sub-envs, and autoresets draw from the same generators.
+
+    ## Reset options
+    Config keys (except ``grid_shape``, ``bounds``, ``dynamics``, ``obs_type``) change the shared config
+    from that reset on, as in the single env; ``options["reset_mask"]`` (bool array of ``num_envs``) resets
+    only the marked envs.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    env_id = ClarityCoverageEnv.env_id
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: CoverageConfig | dict | None = None,
+        *,
+        device=None,
+        dtype="float32",
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        env_configs: list[dict] | None = None,
+        chunk_size: int | None = None,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        **overrides,
+    ):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if render_mode is not None:
+            raise ValueError(f"{type(self).__name__} does not render (render_mode must be None, got {render_mode!r})")
+        try:
+            mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode must be one of {[m.value for m in AutoresetMode]}, got {autoreset_mode!r}"
+            ) from None
+        if mode == AutoresetMode.DISABLED:
+            raise ValueError("autoreset_mode DISABLED is not supported; use NEXT_STEP or SAME_STEP")
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1
+        ):
+            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        if isinstance(config, CoverageConfig):
+            base, extra = config, {}
+        else:
+            base, extra = ClarityCoverageEnv.default_config, dict(config or {})
+        self.config = from_overrides(CoverageConfig, base, {**extra, **overrides}, where=self.env_id)
+        self.num_envs = int(num_envs)
+        self.autoreset_mode = mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.render_mode = None
+        self.max_episode_steps = max_episode_steps
+        self._env_overrides = self._check_env_configs(env_configs)
+        self.model = CoverageModel(self.config, device=device, dtype=dtype)
+        self.device = self.model.device
+        self._torch = self.device is not None
+        if chunk_size is None:
+            chunk_size = self.num_envs if self._torch else 128
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+            raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+        self.chunk_size = int(min(chunk_size, self.num_envs))
+        self._slices = [slice(i, min(i + self.chunk_size, self.num_envs)) for i in range(0, self.num_envs, self.chunk_size)]
+        self._build_configs()
+
+        self.single_observation_space = self.model.observation_space()
+        self.single_action_space = self.model.action_space()
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._seeds: list[int | None] = [None] * self.num_envs
+        self._chunks: list[CoverageState] | None = None
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+
+    # -- configuration --------------------------------------------------------------------------
+    def _check_env_configs(self, env_configs):
+        if env_configs is None:
+            return None
+        env_configs = list(env_configs)
+        if len(env_configs) != self.num_envs:
+            raise ValueError(f"env_configs must have one dict per env ({self.num_envs}), got {len(env_configs)}")
+        for i, c in enumerate(env_configs):
+            if not isinstance(c, dict):
+                raise ValueError(f"env_configs[{i}] must be a dict of config overrides, got {c!r}")
+            bad = sorted(set(c) - RESET_KEYS)
+            if bad:
+                raise ValueError(
+                    f"env_configs[{i}] keys {bad} cannot differ between envs; per-env keys: {sorted(RESET_KEYS)}"
+                )
+        return [dict(c) for c in env_configs]
+
+    def _build_configs(self):
+        """Per-env configs: the shared config, or it with each env's reset-time overrides."""
+        if self._env_overrides is None:
+            self._configs = [self.config] * self.num_envs
+        else:
+            self._configs = [
+                from_overrides(CoverageConfig, self.config, o, where=f"{self.env_id} env_configs[{i}]") if o else self.config
+                for i, o in enumerate(self._env_overrides)
+            ]
+
+    @property
+    def env_configs(self) -> tuple[CoverageConfig, ...]:
+        """The config of every env (the shared one with that env's ``env_configs`` overrides)."""
+        return tuple(self._configs)
+
+    # -- seeding --------------------------------------------------------------------------------
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """Every env's random generator (created unseeded on first use)."""
+        for i, r in enumerate(self._rngs):
+            if r is None:
+                self._rngs[i], self._seeds[i] = seeding.np_random()
+        return tuple(self._rngs)
+
+    @property
+    def np_random_seed(self) -> tuple[int | None, ...]:
+        self.np_random  # noqa: B018 - create missing generators
+        return tuple(self._seeds)
+
+    def _seed(self, seed):
+        if seed is None:
+            seeds = [None] * self.num_envs
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed list must have one seed per env ({self.num_envs}), got {len(seeds)}")
+        for i, s in enumerate(seeds):
+            if s is not None:
+                self._rngs[i], self._seeds[i] = seeding.np_random(s)
+            elif self._rngs[i] is None:
+                self._rngs[i], self._seeds[i] = seeding.np_random()
+
+    # -- gym API --------------------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Reset every env (or those in ``options["reset_mask"]``); returns ``(observations, infos)``."""
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is not None:
+            mask = self._to_numpy(mask)
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {mask!r}")
+            if not mask.any():
+                raise ValueError("options['reset_mask'] must mark at least one env")
+            if self._chunks is None:
+                raise RuntimeError("call reset() without reset_mask before resetting selected envs")
+        if options:
+            bad = sorted(SPACE_KEYS & set(options))
+            if bad:
+                raise ValueError(f"reset options cannot change {bad}: they fix the spaces; pass them to make_vec")
+            self.config = from_overrides(CoverageConfig, self.config, options, where=self.env_id)
+            self.model = CoverageModel(self.config, device=self.model.device, dtype=self.model.dtype)
+            self._build_configs()
+        self._seed(seed)
+        if mask is None:
+            idx = np.arange(self.num_envs)
+            fresh = self.model.reset_many(self._rngs, self._configs)
+            self._chunks = [fresh.index(sl) for sl in self._slices]
+            mask = np.ones(self.num_envs, dtype=bool)
+        else:
+            idx = np.flatnonzero(mask)
+            self._reset_envs(idx)
+        self._autoreset[idx] = False
+        metrics = self._metrics()
+        zeros = self._zeros(self.num_envs)
+        return self._observe(), self._infos(metrics, zeros, mask)
+
+    def step(self, actions):
+        """Step every env; returns ``(observations, rewards, terminations, truncations, infos)``."""
+        if self._chunks is None:
+            raise RuntimeError("call reset() before step()")
+        a = self._check_actions(actions)
+        N, model = self.num_envs, self.model
+        rewards, terminated, truncated = self._zeros(N), self._falses(N), self._falses(N)
+        metrics: dict = {}
+        new_chunks = []
+        for sl, chunk in zip(self._slices, self._chunks):
+            chunk, r, term, trunc, m = model.step(chunk, a[sl])
+            if self.max_episode_steps is not None:
+                trunc = trunc | (chunk.step >= self.max_episode_steps)
+            new_chunks.append(chunk)
+            rewards[sl], terminated[sl], truncated[sl] = r, term, trunc
+            for k, v in m.items():
+                if k not in metrics:
+                    metrics[k] = self._zeros(N)
+                metrics[k][sl] = v
+        self._chunks = new_chunks
+
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            restart = np.flatnonzero(self._autoreset)
+            if len(restart):
+                self._reset_envs(restart)
+                self._scatter_metrics(metrics, restart)
+                t_idx = self._index(restart)
+                rewards[t_idx], terminated[t_idx], truncated[t_idx] = 0.0, False, False
+            obs = self._observe()
+            done = self._to_numpy(terminated | truncated)
+            self._autoreset = done
+            infos = self._infos(metrics, rewards, None)
+        else:  # SAME_STEP
+            obs = self._observe()
+            done = self._to_numpy(terminated | truncated)
+            idx = np.flatnonzero(done)
+            infos = {}
+            if len(idx):
+                final_info = self._infos(metrics, rewards, done)
+                final_obs = np.full(N, None, dtype=object)
+                for i in idx:
+                    final_obs[i] = {k: v[i].clone() if self._torch else v[i].copy() for k, v in obs.items()}
+                # The ended envs restart now: their observation and info are the reset's (reward term 0).
+                self._reset_envs(idx)
+                self._scatter_metrics(metrics, idx)
+                fresh = self._observe_envs(idx)
+                t_idx = self._index(idx)
+                for k in obs:
+                    obs[k][t_idx] = fresh[k]
+                info_rewards = rewards.clone() if self._torch else rewards.copy()
+                info_rewards[t_idx] = 0.0
+                infos = {"final_obs": final_obs, "_final_obs": done.copy(), "final_info": final_info, "_final_info": done.copy()}
+                infos.update(self._infos(metrics, info_rewards, None))
+            else:
+                infos = self._infos(metrics, rewards, None)
+        return obs, rewards, terminated, truncated, infos
+
+    def close_extras(self, **kwargs):
+        self._chunks = None
+
+    # -- internals ------------------------------------------------------------------------------
+    def _check_actions(self, actions):
+        shape = self.action_space.shape
+        if self._torch:
+            torch = self.model.xp
+            a = torch.as_tensor(actions, dtype=torch.float64, device=self.device)
+            if tuple(a.shape) != shape:
+                raise ValueError(f"actions must have shape {shape}, got {tuple(a.shape)}")
+            if not bool(torch.isfinite(a).all()):
+                raise ValueError(f"actions must be finite, got {actions!r}")
+            return a
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != shape:
+            raise ValueError(f"actions must have shape {shape}, got {a.shape}")
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=-1))
+            raise ValueError(f"actions must be finite; envs {bad.tolist()} got {a[bad].tolist()}")
+        return a
+
+    def _reset_envs(self, idx: np.ndarray):
+        """Fresh episodes for envs ``idx`` (sorted), each from its own generator and config."""
+        fresh = self.model.reset_many([self._rngs[i] for i in idx], [self._configs[i] for i in idx])
+        C = self.chunk_size
+        chunk_of = idx // C
+        for c in np.unique(chunk_of):
+            sel = np.flatnonzero(chunk_of == c)
+            rows, src = self._index(idx[sel] - c * C), self._index(sel)
+            chunk = self._chunks[c]
+            for f in _STATE_FIELDS:
+                getattr(chunk, f)[rows] = getattr(fresh, f)[src]
+
+    def _observe(self) -> dict:
+        parts = [self.model.observe(c) for c in self._chunks]
+        if len(parts) == 1:
+            return parts[0]
+        cat = self.model.xp.cat if self._torch else np.concatenate
+        return {k: cat([p[k] for p in parts]) for k in parts[0]}
+
+    def _observe_envs(self, idx) -> dict:
+        return self.model.observe(self._gather(idx))
+
+    def _gather(self, idx) -> CoverageState:
+        """The state of envs ``idx`` as one batch (copies)."""
+        C = self.chunk_size
+        parts = [self._chunks[i // C].index(slice(i % C, i % C + 1)) for i in idx]
+        cat = self.model.xp.cat if self._torch else np.concatenate
+        return CoverageState(*(cat([getattr(p, f) for p in parts]) for f in _STATE_FIELDS))
+
+    def _metrics(self) -> dict:
+        parts = [self.model.metrics(c) for c in self._chunks]
+        cat = self.model.xp.cat if self._torch else np.concatenate
+        return {k: cat([self._as_float64(p[k]) for p in parts]) for k in parts[0]}
+
+    def _scatter_metrics(self, metrics: dict, idx):
+        m = self.model.metrics(self._gather(idx))
+        t_idx = self._index(idx)
+        for k, v in m.items():
+            metrics[k][t_idx] = v
+
+    def _infos(self, metrics: dict, rewards, mask) -> dict:
+        """Infos in ``SyncVectorEnv``'s layout: every key of the single env's info, with ``_key`` masks."""
+        N = self.num_envs
+        if mask is None:
+            m = self.model.xp.ones(N, dtype=self.model.xp.bool, device=self.device) if self._torch else np.ones(N, dtype=bool)
+        else:
+            m = self.model.xp.as_tensor(mask, device=self.device) if self._torch else np.asarray(mask, dtype=bool)
+        info: dict = {}
+        for k, v in metrics.items():
+            v = self._as_float64(v)
+            if mask is not None:
+                v = v * m  # zeros where the mask is False, like SyncVectorEnv's collated infos
+            info[k], info[f"_{k}"] = v, m.clone() if self._torch else m.copy()
+        rr = rewards if mask is None else rewards * m
+        info["rewards"] = {"deficit_decrease": rr.clone() if self._torch else rr.copy(), "_deficit_decrease": m.clone() if self._torch else m.copy()}
+        info["_rewards"] = m.clone() if self._torch else m.copy()
+        return info
+
+    def _as_float64(self, v):
+        if self._torch:
+            torch = self.model.xp
+            return torch.as_tensor(v, dtype=torch.float64, device=self.device)
+        return np.asarray(v, dtype=np.float64)
+
+    def _zeros(self, n):
+        if self._torch:
+            return self.model.xp.zeros(n, dtype=self.model.xp.float64, device=self.device)
+        return np.zeros(n)
+
+    def _falses(self, n):
+        if self._torch:
+            return self.model.xp.zeros(n, dtype=self.model.xp.bool, device=self.device)
+        return np.zeros(n, dtype=bool)
+
+    def _index(self, idx):
+        return self.model.xp.as_tensor(idx, device=self.device) if self._torch else idx
+
+    def _to_numpy(self, a) -> np.ndarray:
+        return a.cpu().numpy() if type(a).__module__.startswith("torch") else np.asarray(a)
+
+    def __repr__(self) -> str:
+        dev = "numpy" if self.device is None else f"torch {self.device}"
+        return f"{type(self).__name__}({self.env_id}, num_envs={self.num_envs}, {dev}, {self.model.dtype})"
