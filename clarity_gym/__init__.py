@@ -25,7 +25,10 @@ __version__ = "0.1.0"
 
 #: Every env id this package registers, with the keyword arguments of ``gymnasium.register``.
 ENV_SPECS = {
-    "ClarityCoverage-v0": dict(entry_point="clarity_gym.envs.coverage:ClarityCoverageEnv"),
+    "ClarityCoverage-v0": dict(
+        entry_point="clarity_gym.envs.coverage:ClarityCoverageEnv",
+        vector_entry_point="clarity_gym.envs.coverage_vector:ClarityCoverageVectorEnv",
+    ),
 }
 ENV_IDS = tuple(ENV_SPECS)
 
