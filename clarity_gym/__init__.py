@@ -29,6 +29,7 @@ ENV_SPECS = {
         entry_point="clarity_gym.envs.coverage:ClarityCoverageEnv",
         vector_entry_point="clarity_gym.envs.coverage_vector:ClarityCoverageVectorEnv",
     ),
+    "ClarityLanding-v0": dict(entry_point="clarity_gym.envs.landing:ClarityLandingEnv"),
 }
 ENV_IDS = tuple(ENV_SPECS)
 

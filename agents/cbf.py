@@ -1,0 +1,299 @@
+"""Landing policies for ``ClarityLanding-v0`` (paper Sec. IV-D, Fig. 4): a nominal landing controller and
+the clarity-based CBF-QP safety filter on top of it.
+
+The safe set is ``h(x, q) = q - 4 / (4 + x2^2) >= 0`` (``x2 >= 2 sigma``, ``sigma^2 = 1/q - 1``). ``h`` has
+relative degree 2 in the total thrust ``u1``, with the clarity dynamics
+``dq/dt = F(x2, q) = gamma(x2) (1 - q)^2 - Q q^2`` (eq. clarity_dynamics) in the loop. The filter is a
+higher-order CBF (Xiao & Belta 2019) with linear class-K functions,
+``psi1 = dh/dt + alpha1 h`` and ``psi2 = dpsi1/dt + alpha2 psi1 >= 0``, i.e.
+
+    Lf2h + LgLfh u + (alpha1 + alpha2) Lfh + alpha1 alpha2 h >= 0,
+
+solved as ``min ||T - T_nom||^2`` over the rotor thrusts ``T`` in ``[0, T_max]^2``: in closed form when
+the constraint alone is active, with DAQP when a thrust bound binds, and with a documented fallback
+(maximum upward thrust) when no thrust satisfies it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from clarity_gym.clarity import clarity_rate, information_rate
+from clarity_gym.config import check_number
+from clarity_gym.dynamics import PlanarQuadrotor
+from clarity_gym.envs.landing import LandingConfig, split_observation
+
+from .base import Policy
+
+__all__ = [
+    "LandingCBF",
+    "NominalLandingPolicy",
+    "CBFQPPolicy",
+    "solve_cbf_qp",
+    "QP_STATUS",
+    "INACTIVE",
+    "ACTIVE",
+    "BOUNDS",
+    "INFEASIBLE",
+]
+
+#: QP outcomes: the nominal input was already safe; the closed form (constraint active, no bound
+#: binding); DAQP (a thrust bound binds); no input in the box meets the constraint (fallback used).
+INACTIVE, ACTIVE, BOUNDS, INFEASIBLE = 0, 1, 2, 3
+QP_STATUS = ("inactive", "active", "bounds", "infeasible")
+
+_INF = 1e30  # DAQP's "no bound"
+
+
+def solve_cbf_qp(u_ref, a, b, lo, hi, tol: float = 1e-10):
+    """``min 1/2 ||u - u_ref||^2`` s.t. ``a . u >= b``, ``lo <= u <= hi``; returns ``(u, status)``.
+
+    * ``u_ref`` feasible: ``(u_ref, INACTIVE)``.
+    * Else the projection onto the half-space, ``u = u_ref + max(0, b - a.u_ref) / |a|^2 a``, if it lies
+      in the box (it is then optimal): ``ACTIVE``.
+    * Else the full QP by DAQP (dual active set): ``BOUNDS``.
+    * No ``u`` in the box meets the constraint (``max_box a.u < b``): ``INFEASIBLE`` and the least-violating
+      input closest to ``u_ref``: ``u_i = hi_i`` where ``a_i > 0``, ``lo_i`` where ``a_i < 0``, and
+      ``clip(u_ref_i)`` where ``a_i = 0``. A DAQP failure falls back the same way. Never raises on finite
+      input.
+    """
+    u_ref = np.asarray(u_ref, np.float64)
+    a = np.asarray(a, np.float64)
+    lo = np.asarray(lo, np.float64)
+    hi = np.asarray(hi, np.float64)
+    n = len(u_ref)
+    s = b
+    aa = 0.0
+    inbox = True
+    best = 0.0
+    for i in range(n):  # plain floats: this runs every control step
+        ai, ui = float(a[i]), float(u_ref[i])
+        s -= ai * ui
+        aa += ai * ai
+        inbox = inbox and lo[i] - tol <= ui <= hi[i] + tol
+        best += ai * (hi[i] if ai > 0 else lo[i])
+    # s = b - a.u_ref: the constraint's violation at the reference
+    if s <= 0.0 and inbox:
+        return u_ref.copy(), INACTIVE
+    if best < b - tol * max(1.0, abs(b)):
+        return _least_violating(u_ref, a, lo, hi), INFEASIBLE
+    if s > 0.0:
+        u = u_ref + (s / aa) * a
+        if np.all(u >= lo - tol) and np.all(u <= hi + tol):
+            return np.minimum(np.maximum(u, lo), hi), ACTIVE
+    import daqp  # noqa: PLC0415  (a compiled extension; imported once, then cached by Python)
+
+    bu = np.concatenate([hi, [_INF]])
+    bl = np.concatenate([lo, [b]])
+    x, _, flag, _ = daqp.solve(np.eye(n), -u_ref, a[None, :], bu, bl, np.zeros(n + 1, np.int32))
+    if flag < 1 or not np.all(np.isfinite(x)):
+        return _least_violating(u_ref, a, lo, hi), INFEASIBLE
+    return np.minimum(np.maximum(x, lo), hi), BOUNDS
+
+
+def _least_violating(u_ref, a, lo, hi):
+    return np.where(a > 0, hi, np.where(a < 0, lo, np.minimum(np.maximum(u_ref, lo), hi)))
+
+
+def _phi(z):
+    """``phi(z) = 4 / (4 + z^2)`` and its first two derivatives."""
+    s = 4.0 + z * z
+    return 4.0 / s, -8.0 * z / (s * s), (24.0 * z * z - 32.0) / (s * s * s)
+
+
+@dataclass(frozen=True)
+class LandingCBF:
+    """The clarity HOCBF of the landing task, for a vehicle ``dynamics`` and a sensor ``gain * 1/R(x)``.
+
+    ``noise`` is a noise model ``R(x)`` with ``derivative(x) = dR/dx2`` (e.g.
+    :class:`clarity_gym.sensing.AltitudeNoise`). ``alpha1``, ``alpha2`` are the linear class-K gains
+    (1/s); ``margin`` tightens the set to ``h >= margin`` to absorb the sampling of a 0.01 s controller.
+    """
+
+    dynamics: PlanarQuadrotor
+    noise: object
+    C: float = 1.0
+    Q: float = 0.001
+    alpha1: float = 1.0
+    alpha2: float = 2.0
+    margin: float = 1e-3
+
+    def __post_init__(self):
+        check_number("alpha1", self.alpha1, low=0, low_open=True)
+        check_number("alpha2", self.alpha2, low=0, low_open=True)
+        check_number("margin", self.margin, low=0)
+        check_number("C", self.C, low=0)
+        check_number("Q", self.Q, low=0)
+        if not callable(getattr(self.noise, "derivative", None)):
+            raise ValueError(f"noise model {self.noise!r} has no derivative(x) = dR/dx2, needed for the Lie derivatives")
+        # u = G T maps rotor thrusts to (u1, u2); built from the dynamics' own map.
+        G = np.asarray(self.dynamics.from_rotor_thrusts(np.eye(2))).T
+        object.__setattr__(self, "_G", G)
+        object.__setattr__(self, "_G_inv", np.linalg.inv(G))
+
+    @classmethod
+    def from_config(cls, config: LandingConfig, **kwargs) -> "LandingCBF":
+        return cls(config.make_dynamics(), config.make_noise(), C=config.C, Q=config.Q, **kwargs)
+
+    @property
+    def rotor_bounds(self):
+        T = self.dynamics.max_rotor_thrust
+        return np.zeros(2), np.full(2, T)
+
+    def lie_derivatives(self, x, q):
+        """``(h, Lfh, Lf2h, LgLfh)`` at state ``x`` (6,) and clarity ``q``, ``LgLfh`` over ``(u1, u2)``.
+
+        With ``phi = 4/(4 + x2^2)``, ``F = gamma(1-q)^2 - Q q^2``, ``gamma = C^2 / R(x)``, ``v = dx2``::
+
+            h     = q - phi
+            Lfh   = F - phi' v
+            Lf2h  = gamma' (1-q)^2 v + dF/dq F - phi'' v^2 + phi' g,   dF/dq = -2 gamma (1-q) - 2 Q q
+            LgLfh = (-phi' cos(x3) / m, 0)
+
+        ``gamma' = -C^2 R'(x2) / R^2``. ``x`` may be float64 or float32; ``q`` in ``(0, 1]``.
+        """
+        x = np.asarray(x, np.float64)
+        x2, th, v = float(x[1]), float(x[2]), float(x[4])
+        q = float(q)
+        R = float(self.noise(x))
+        gamma = float(information_rate(self.C, R))
+        dgamma = -gamma * float(self.noise.derivative(x)) / R
+        F = float(clarity_rate(q, gamma, self.Q))
+        dFdq = -2.0 * gamma * (1.0 - q) - 2.0 * self.Q * q
+        phi, dphi, ddphi = _phi(x2)
+        h = q - phi
+        Lfh = F - dphi * v
+        Lf2h = dgamma * (1.0 - q) ** 2 * v + dFdq * F - ddphi * v * v + dphi * self.dynamics.gravity
+        LgLfh = (-dphi * math.cos(th) / self.dynamics.mass, 0.0)
+        return h, Lfh, Lf2h, LgLfh
+
+    def constraint(self, x, q):
+        """The HOCBF condition as ``a . T >= b`` over rotor thrusts, with ``h`` and ``psi1``::
+
+            a = LgLfh G,   b = -Lf2h - (alpha1 + alpha2) Lfh - alpha1 alpha2 (h - margin)
+        """
+        h, Lfh, Lf2h, LgLfh = self.lie_derivatives(x, q)
+        k1, k2 = self.alpha1, self.alpha2
+        G = self._G
+        a = np.array([LgLfh[0] * G[0, 0] + LgLfh[1] * G[1, 0], LgLfh[0] * G[0, 1] + LgLfh[1] * G[1, 1]])
+        hm = h - self.margin
+        b = -Lf2h - (k1 + k2) * Lfh - k1 * k2 * hm
+        return a, b, h, Lfh + k1 * hm
+
+    def filter(self, x, q, T_nom):
+        """Safe rotor thrusts closest to ``T_nom``: ``(T, info)`` with ``info`` = ``h``, ``psi1``,
+        ``status`` (index into :data:`QP_STATUS`), ``residual`` (``a.T - b``, >= 0 unless infeasible)."""
+        a, b, h, psi1 = self.constraint(x, q)
+        lo, hi = self.rotor_bounds
+        T, status = solve_cbf_qp(T_nom, a, b, lo, hi)
+        return T, {"h": h, "psi1": psi1, "status": status, "residual": float(a @ T - b)}
+
+    def rotor_thrusts(self, u):
+        """``(u1, u2) -> (T1, T2)`` through the inverse of the dynamics' rotor map."""
+        return self._G_inv @ np.asarray(u, np.float64)
+
+
+@dataclass(frozen=True)
+class NominalGains:
+    """Gains of the nominal landing controller (cascaded PD), validated."""
+
+    kp_x: float = 1.0  #: 1/s^2, horizontal position gain towards the site estimate
+    kd_x: float = 1.6  #: 1/s, horizontal velocity damping
+    max_accel_x: float = 3.0  #: m/s^2, horizontal acceleration command limit
+    descent_speed: float = 3.0  #: m/s, cruise descent speed
+    touchdown_speed: float = 0.5  #: m/s, descent speed near the ground
+    flare_gain: float = 2.0  #: 1/s; descent speed = clip(flare_gain * (x2 - landing_altitude), touchdown, descent)
+    kv_z: float = 3.0  #: 1/s, vertical velocity gain
+    max_tilt: float = 0.5  #: rad
+    kp_pitch: float = 400.0  #: 1/s^2
+    kd_pitch: float = 36.0  #: 1/s
+
+    def __post_init__(self):
+        for key in ("kp_x", "kd_x", "max_accel_x", "descent_speed", "touchdown_speed", "flare_gain", "kv_z", "kp_pitch", "kd_pitch"):
+            check_number(key, getattr(self, key), low=0, low_open=True)
+        check_number("max_tilt", self.max_tilt, low=0, low_open=True, high=math.pi / 2, high_open=True)
+
+
+class NominalLandingPolicy(Policy):
+    """Descend and track the current site estimate (Fig. 4a): ignores clarity.
+
+    Horizontal: ``a_x = clip(kp_x (site_estimate - x1) - kd_x dx1, +-max_accel_x)``. Vertical: track the
+    descent speed ``clip(flare_gain (x2 - landing_altitude), touchdown_speed, descent_speed)`` with gain
+    ``kv_z``. The force ``m (a_x, a_z + g)`` sets the pitch command (limited to ``max_tilt``) and the thrust
+    ``u1 = m (a_z + g) / cos x3``; a PD loop gives the torque ``u2``; the rotor thrusts are clipped to
+    their bounds. Stateless; acts on batches row by row (plain-float arithmetic, fast for one env).
+    """
+
+    def __init__(self, observation_space, action_space, config: LandingConfig | None = None, gains: NominalGains | dict | None = None):
+        super().__init__(observation_space, action_space, config if config is not None else LandingConfig())
+        if not isinstance(self.config, LandingConfig):
+            raise ValueError(f"{type(self).__name__} needs a LandingConfig, got {type(self.config).__name__}")
+        self.gains = gains if isinstance(gains, NominalGains) else NominalGains(**(gains or {}))
+        self.dynamics = self.config.make_dynamics()
+        G = np.asarray(self.dynamics.from_rotor_thrusts(np.eye(2))).T
+        self._G_inv = np.linalg.inv(G).tolist()
+        self._T_max = float(self.dynamics.max_rotor_thrust)
+
+    def nominal_thrusts(self, x, estimate):
+        """Rotor thrusts ``(T1, T2)`` (N) of the nominal controller at state ``x`` (6,)."""
+        g, d, cfg = self.gains, self.dynamics, self.config
+        x1, x2, th, v1, v2, w = (float(c) for c in x)
+        ax = min(max(g.kp_x * (float(estimate) - x1) - g.kd_x * v1, -g.max_accel_x), g.max_accel_x)
+        v_des = -min(max(g.flare_gain * (x2 - cfg.landing_altitude), g.touchdown_speed), g.descent_speed)
+        az = g.kv_z * (v_des - v2)
+        fz = max(d.mass * (az + d.gravity), 0.0)
+        th_des = min(max(math.atan2(d.mass * ax, fz), -g.max_tilt), g.max_tilt)
+        u1 = fz / max(math.cos(th), 0.2)
+        u2 = d.inertia * (g.kp_pitch * (th_des - th) - g.kd_pitch * w)
+        Gi, T_max = self._G_inv, self._T_max
+        T1 = min(max(Gi[0][0] * u1 + Gi[0][1] * u2, 0.0), T_max)
+        T2 = min(max(Gi[1][0] * u1 + Gi[1][1] * u2, 0.0), T_max)
+        return np.array([T1, T2])
+
+    def normalise(self, T):
+        """Rotor thrusts to the env's action ``2 T / T_max - 1`` (inverse of ``LandingModel.rotor_thrusts``)."""
+        return 2.0 * np.asarray(T) / self._T_max - 1.0
+
+    def _rows(self, observation):
+        x, est, q = split_observation(observation)
+        # One reduction: a sum of finite, bounded observations is finite; NaN and inf propagate.
+        if not math.isfinite(float(x.sum() + est.sum() + q.sum())):
+            raise ValueError(f"observation must be finite, got {observation!r}")
+        return x, est, q
+
+    def act(self, observation, state, deterministic: bool = True):
+        x, est, _ = self._rows(observation)
+        T = np.stack([self.nominal_thrusts(x[i], est[i]) for i in range(len(x))])
+        return self.normalise(T), state
+
+
+class CBFQPPolicy(NominalLandingPolicy):
+    """The nominal controller filtered by the clarity HOCBF-QP (Fig. 4b).
+
+    After each call, ``last_info`` holds per-row arrays ``h``, ``psi1``, ``status`` (see
+    :data:`QP_STATUS`) and ``residual``, and ``status_counts`` counts the QP outcomes since
+    construction; ``infeasible`` steps used the maximum-upward-thrust fallback.
+    """
+
+    def __init__(self, observation_space, action_space, config: LandingConfig | None = None, gains=None, *, alpha1: float = 1.0, alpha2: float = 2.0, margin: float = 1e-3):
+        super().__init__(observation_space, action_space, config, gains)
+        self.cbf = LandingCBF.from_config(self.config, alpha1=alpha1, alpha2=alpha2, margin=margin)
+        self.last_info: dict = {}
+        self.status_counts = np.zeros(len(QP_STATUS), np.int64)
+
+    def act(self, observation, state, deterministic: bool = True):
+        x, est, q = self._rows(observation)
+        B = len(x)
+        T = np.empty((B, 2))
+        info = {"h": np.empty(B), "psi1": np.empty(B), "status": np.empty(B, np.int64), "residual": np.empty(B)}
+        for i in range(B):
+            T[i], inf = self.cbf.filter(x[i], q[i], self.nominal_thrusts(x[i], est[i]))
+            for k, v in inf.items():
+                info[k][i] = v
+        np.add.at(self.status_counts, info["status"], 1)
+        self.last_info = info
+        return self.normalise(T), state
+
