@@ -115,7 +115,8 @@ class ErgodicPolicy(Policy):
     and, with ``refresh > 0``, recomputed every ``refresh`` seconds from the current map; each refresh
     restarts the time averages, so the robot then covers what is still missing.
 
-    Options (spec ``"ergodic-clarity:modes=10,refresh=5"``): ``modes`` (per axis, default 5, SPEC section 4),
+    Options (spec ``"ergodic-clarity:modes=10,refresh=5"``): ``modes`` (per axis, default 5, SPEC section 4;
+    ``10x8`` for different counts per axis),
     ``s`` (Sobolev exponent, 1.5), ``wall`` (``reflect`` or ``clip``), ``refresh`` (seconds, ``None``: once),
     ``cap`` (clarity target cap as a fraction of ``q_inf``), ``twist`` (radians, 0.01).
 
@@ -152,6 +153,11 @@ class ErgodicPolicy(Policy):
         self.setup = CoverageSetup.from_config(config, f"ergodic-{target}")
         self.target, self.wall, self.cap = target, wall, float(cap)
         self.refresh = float(refresh) if refresh else None
+        if isinstance(modes, str):  # "10x8" from a policy spec
+            try:
+                modes = tuple(int(m) for m in modes.lower().split("x"))
+            except ValueError:
+                raise ValueError(f"ergodic option 'modes' must be an integer or 'K1xK2', got {modes!r}") from None
         self.basis = CosineBasis(self.setup.grid, modes, s)
         b = self.basis
         self._lam_h = b.weights / b.h  # Lambda_k / h_k
