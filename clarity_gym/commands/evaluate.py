@@ -60,7 +60,11 @@ def run(args) -> int:
         print(f"error: --seeds must be >= 1, got {args.seeds}", file=sys.stderr)
         return 2
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
-    result = evaluate(args.env, specs, seeds, parse_env_kwargs(args.env_kwargs), args.steps, not args.no_progress)
+    try:
+        result = evaluate(args.env, specs, seeds, parse_env_kwargs(args.env_kwargs), args.steps, not args.no_progress)
+    except ValueError as e:  # a bad env override, policy option or step count: say which
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if not result.runs:
         print("interrupted before any run finished", file=sys.stderr)
         return 130

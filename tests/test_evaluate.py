@@ -1,0 +1,130 @@
+"""The evaluation harness (clarity_gym.evaluation) and ``clarity-gym evaluate``."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from agents import POLICIES, Policy, register_policy
+from clarity_gym.cli import main
+from clarity_gym.evaluation import (
+    evaluate,
+    mean_ci,
+    parse_env_kwargs,
+    split_policy_specs,
+    student_t_975,
+    summary_rows,
+)
+
+
+def test_evaluate_command_end_to_end(tmp_path, capsys):
+    out = tmp_path / "ev"
+    rc = main(["evaluate", "--seeds", "2", "--steps", "15", "--out", str(out), "--no-progress",
+               "--env-kwargs", "start=random", "grid_shape=(20,20)"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    for name in ("greedy", "ergodic-uniform", "ergodic-clarity", "mean_error_final", "mean_deficit_avg", "wall_s"):
+        assert name in text
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 * 2 * 16
+    assert {"policy", "seed", "step", "mean_error", "mean_deficit", "t", "return"} <= set(rows[0])
+    assert {r["policy"] for r in rows} == {"greedy", "ergodic-uniform", "ergodic-clarity"}
+    # the random start makes the two seeds differ
+    g = [r for r in rows if r["policy"] == "greedy" and r["step"] == "15"]
+    assert g[0]["mean_error"] != g[1]["mean_error"]
+    png = (out / "mean_error.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_evaluate_notes_when_seeds_do_not_matter(tmp_path, capsys):
+    rc = main(["evaluate", "--policies", "greedy", "--seeds", "2", "--steps", "3", "--out", str(tmp_path), "--no-progress"])
+    assert rc == 0
+    assert "does not randomise" in capsys.readouterr().out
+
+
+def test_bad_inputs_fail_clearly(tmp_path, capsys):
+    assert main(["evaluate", "--policies", "greedy,nope", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "nope" in capsys.readouterr().err
+    assert main(["evaluate", "--env-kwargs", "horizn=3", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "horizn" in capsys.readouterr().err
+    assert main(["evaluate", "--policies", "ergodic-clarity:mods=3", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "mods" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="key=value"):
+        parse_env_kwargs(["horizon"])
+    with pytest.raises(ValueError, match="max_steps"):
+        evaluate("ClarityCoverage-v0", ["greedy"], [0], max_steps=0, progress=False)
+
+
+def test_metrics_match_the_env_and_runs_are_reproducible():
+    kw = {"start": "random", "grid_shape": (16, 16)}
+    a = evaluate("ClarityCoverage-v0", ["ergodic-clarity"], [4, 5], kw, max_steps=12, progress=False)
+    b = evaluate("ClarityCoverage-v0", ["ergodic-clarity"], [4, 5], kw, max_steps=12, progress=False)
+    for ra, rb in zip(a.runs, b.runs):
+        for k in ra.metrics:
+            assert np.array_equal(ra.metrics[k], rb.metrics[k])
+    r = a.runs[0]
+    assert r.metrics["t"][-1] == pytest.approx(1.2)
+    # the return is the decrease of the mean deficit (the coverage env's reward)
+    assert r.metrics["return"][-1] == pytest.approx(r.metrics["mean_deficit"][0] - r.metrics["mean_deficit"][-1])
+    row = summary_rows(a)[0]
+    vals = a.stacked("ergodic-clarity", "mean_error")
+    assert row["mean_error_final"][0] == pytest.approx(vals[:, -1].mean())
+    assert row["mean_error_avg"][0] == pytest.approx(vals[:, 1:].mean())
+
+
+def test_early_episode_ends_are_padded_with_their_last_value():
+    # every cell already meets a target of 0.05 (q0 = 0.1): the episode terminates at its first step
+    res = evaluate("ClarityCoverage-v0", ["greedy"], [0], {"target": "uniform", "target_kwargs": {"level": 0.05}},
+                   progress=False)
+    r = res.runs[0]
+    assert r.terminated and r.steps == 1
+    assert res.stacked("greedy", "mean_error").shape == (1, 2)
+
+
+class _Interrupting(Policy):
+    """Raises KeyboardInterrupt on its 5th call, as Ctrl-C would."""
+
+    calls = 0
+
+    def act(self, observation, state, deterministic=True):
+        type(self).calls += 1
+        if type(self).calls == 5:
+            raise KeyboardInterrupt
+        return np.zeros((len(observation["state"]), 2)), state
+
+
+@pytest.fixture
+def interrupting_policy():
+    register_policy("test-interrupt", lambda env, arg=None, **kw: _Interrupting.from_env(env))
+    _Interrupting.calls = 0
+    yield "test-interrupt"
+    POLICIES.pop("test-interrupt")
+
+
+def test_ctrl_c_keeps_finished_runs(interrupting_policy):
+    res = evaluate("ClarityCoverage-v0", ["greedy", interrupting_policy], [0, 1], max_steps=3, progress=False)
+    assert res.interrupted
+    assert [r.policy for r in res.runs] == ["greedy", "greedy", interrupting_policy]
+    assert [s["policy"] for s in summary_rows(res)] == ["greedy", interrupting_policy]
+
+
+def test_student_t_quantiles_and_ci():
+    stats = pytest.importorskip("scipy.stats")
+    for df in [1, 2, 5, 10, 29, 30, 31, 40, 100, 1000]:
+        assert student_t_975(df) == pytest.approx(stats.t.ppf(0.975, df), abs=2e-4)
+    m, h = mean_ci([1.0, 2.0, 3.0, 4.0])
+    assert m == 2.5 and h == pytest.approx(stats.t.ppf(0.975, 3) * np.std([1, 2, 3, 4], ddof=1) / 2, rel=1e-4)
+    assert mean_ci([7.0]) == (7.0, 0.0)
+
+
+def test_policy_spec_splitting():
+    assert split_policy_specs("greedy,ergodic-clarity:modes=10,refresh=5, ppo:runs/a.zip") == [
+        "greedy",
+        "ergodic-clarity:modes=10,refresh=5",
+        "ppo:runs/a.zip",
+    ]
+    with pytest.raises(ValueError):
+        split_policy_specs(" , ")
