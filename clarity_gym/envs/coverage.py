@@ -318,10 +318,10 @@ def coverage_metrics(q, q_target, t) -> dict:
     B = q.shape[0]
     d = (q_target - q).reshape(B, -1)
     n = d.shape[1]
-    if type(d).__module__.startswith("torch"):
-        below = (d > 0).sum(1)
+    if type(d).__module__.startswith("torch"):  # in place on the temporary d; torch sums bools slowly
         error = d.sum(1).double() / -n
         deficit = d.clamp_(min=0.0).sum(1).double() / n
+        below = d.sign_().sum(1).double()  # count of d > 0 (exact: integers in float)
         return {"mean_deficit": deficit, "mean_error": error, "fraction_at_target": 1.0 - below / n, "t": t}
     below = np.count_nonzero(d > 0, axis=1)
     error = d.sum(1) / -n
