@@ -64,26 +64,26 @@ def solve_cbf_qp(u_ref, a, b, lo, hi, tol: float = 1e-10):
     a = np.asarray(a, np.float64)
     lo = np.asarray(lo, np.float64)
     hi = np.asarray(hi, np.float64)
-    n = len(u_ref)
-    s = b
-    aa = 0.0
+    # Plain-float arithmetic for the common cases: this runs every control step.
+    ur, al, lol, hil = u_ref.tolist(), a.tolist(), lo.tolist(), hi.tolist()
+    n = len(ur)
+    s = float(b)  # becomes b - a.u_ref, the constraint's violation at the reference
+    aa = best = 0.0
     inbox = True
-    best = 0.0
-    for i in range(n):  # plain floats: this runs every control step
-        ai, ui = float(a[i]), float(u_ref[i])
+    for ai, ui, li, hi_ in zip(al, ur, lol, hil):
         s -= ai * ui
         aa += ai * ai
-        inbox = inbox and lo[i] - tol <= ui <= hi[i] + tol
-        best += ai * (hi[i] if ai > 0 else lo[i])
-    # s = b - a.u_ref: the constraint's violation at the reference
+        inbox = inbox and li - tol <= ui <= hi_ + tol
+        best += ai * (hi_ if ai > 0 else li)
     if s <= 0.0 and inbox:
         return u_ref.copy(), INACTIVE
     if best < b - tol * max(1.0, abs(b)):
         return _least_violating(u_ref, a, lo, hi), INFEASIBLE
     if s > 0.0:
-        u = u_ref + (s / aa) * a
-        if np.all(u >= lo - tol) and np.all(u <= hi + tol):
-            return np.minimum(np.maximum(u, lo), hi), ACTIVE
+        lam = s / aa
+        u = [ui + lam * ai for ui, ai in zip(ur, al)]
+        if all(li - tol <= ui <= hi_ + tol for ui, li, hi_ in zip(u, lol, hil)):
+            return np.minimum(np.maximum(np.array(u), lo), hi), ACTIVE
     import daqp  # noqa: PLC0415  (a compiled extension; imported once, then cached by Python)
 
     bu = np.concatenate([hi, [_INF]])
@@ -133,6 +133,8 @@ class LandingCBF:
         G = np.asarray(self.dynamics.from_rotor_thrusts(np.eye(2))).T
         object.__setattr__(self, "_G", G)
         object.__setattr__(self, "_G_inv", np.linalg.inv(G))
+        object.__setattr__(self, "_lo", np.zeros(2))
+        object.__setattr__(self, "_hi", np.full(2, float(self.dynamics.max_rotor_thrust)))
 
     @classmethod
     def from_config(cls, config: LandingConfig, **kwargs) -> "LandingCBF":
@@ -140,8 +142,8 @@ class LandingCBF:
 
     @property
     def rotor_bounds(self):
-        T = self.dynamics.max_rotor_thrust
-        return np.zeros(2), np.full(2, T)
+        """``(lo, hi)``: each rotor thrust in ``[0, max_rotor_thrust]``."""
+        return self._lo, self._hi
 
     def lie_derivatives(self, x, q):
         """``(h, Lfh, Lf2h, LgLfh)`` at state ``x`` (6,) and clarity ``q``, ``LgLfh`` over ``(u1, u2)``.
@@ -156,7 +158,7 @@ class LandingCBF:
         ``gamma' = -C^2 R'(x2) / R^2``. ``x`` may be float64 or float32; ``q`` in ``(0, 1]``.
         """
         x = np.asarray(x, np.float64)
-        x2, th, v = float(x[1]), float(x[2]), float(x[4])
+        _, x2, th, _, v, _ = x.tolist()
         q = float(q)
         R = float(self.noise(x))
         gamma = float(information_rate(self.C, R))
@@ -187,9 +189,9 @@ class LandingCBF:
         """Safe rotor thrusts closest to ``T_nom``: ``(T, info)`` with ``info`` = ``h``, ``psi1``,
         ``status`` (index into :data:`QP_STATUS`), ``residual`` (``a.T - b``, >= 0 unless infeasible)."""
         a, b, h, psi1 = self.constraint(x, q)
-        lo, hi = self.rotor_bounds
-        T, status = solve_cbf_qp(T_nom, a, b, lo, hi)
-        return T, {"h": h, "psi1": psi1, "status": status, "residual": float(a @ T - b)}
+        T, status = solve_cbf_qp(T_nom, a, b, self._lo, self._hi)
+        t0, t1 = T.tolist()
+        return T, {"h": h, "psi1": psi1, "status": status, "residual": float(a[0]) * t0 + float(a[1]) * t1 - b}
 
     def rotor_thrusts(self, u):
         """``(u1, u2) -> (T1, T2)`` through the inverse of the dynamics' rotor map."""
@@ -240,7 +242,7 @@ class NominalLandingPolicy(Policy):
     def nominal_thrusts(self, x, estimate):
         """Rotor thrusts ``(T1, T2)`` (N) of the nominal controller at state ``x`` (6,)."""
         g, d, cfg = self.gains, self.dynamics, self.config
-        x1, x2, th, v1, v2, w = (float(c) for c in x)
+        x1, x2, th, v1, v2, w = np.asarray(x, np.float64).tolist()
         ax = min(max(g.kp_x * (float(estimate) - x1) - g.kd_x * v1, -g.max_accel_x), g.max_accel_x)
         v_des = -min(max(g.flare_gain * (x2 - cfg.landing_altitude), g.touchdown_speed), g.descent_speed)
         az = g.kv_z * (v_des - v2)
@@ -266,7 +268,9 @@ class NominalLandingPolicy(Policy):
 
     def act(self, observation, state, deterministic: bool = True):
         x, est, _ = self._rows(observation)
-        T = np.stack([self.nominal_thrusts(x[i], est[i]) for i in range(len(x))])
+        T = np.empty((len(x), 2))
+        for i in range(len(x)):
+            T[i] = self.nominal_thrusts(x[i], est[i])
         return self.normalise(T), state
 
 
