@@ -13,6 +13,7 @@ from agents import make_policy
 from agents.ergodic import CosineBasis, ErgodicPolicy, clarity_time_density, ergodic_metric
 from agents.greedy import GreedyPolicy
 from clarity_gym.clarity import closed_form_clarity, information_rate, steady_state_clarity
+from clarity_gym.envs.coverage import obs_maps
 from clarity_gym.grid import Grid
 
 
@@ -25,7 +26,8 @@ def rollout(env, policy, seed, steps):
         acts.append(a)
         states.append(st)
         xs.append(obs["state"].copy())
-        obs, *_ = env.step(a)
+        obs, _, _, _, info = env.step(a)
+    rollout.last_info = info
     return np.array(acts), states, np.array(xs)
 
 
@@ -98,7 +100,7 @@ def test_reflecting_walls_do_not_stick_where_the_naive_law_does():
         _, _, xs = rollout(env, pol, 0, 500)
         step = np.linalg.norm(np.diff(xs, axis=0), axis=1)
         pinned[wall] = np.mean(step < 0.5 * pol.setup.max_speed * pol.setup.dt)
-        deficit[wall] = env.unwrapped.model.metrics(env.unwrapped._state)["mean_deficit"][0]
+        deficit[wall] = rollout.last_info["mean_deficit"]
     assert pinned["clip"] > 0.3, pinned
     assert pinned["reflect"] < 0.05, pinned
     assert deficit["reflect"] < deficit["clip"] / 3, deficit
@@ -143,8 +145,8 @@ def test_ergodic_clarity_target_is_computed_once_from_the_prior_by_default():
     pol = make_policy("ergodic-clarity", env)
     _, states, _ = rollout(env, pol, 0, 60)
     assert np.array_equal(states[0]["mu"], states[-1]["mu"])
-    d = clarity_time_density(np.full((50, 50), 0.1), env.unwrapped.model.reset(np.random.default_rng(0)).q_target[0],
-                             2.0, 0.001)
+    q0, qT = obs_maps(env.reset(seed=0)[0], (50, 50))
+    d = clarity_time_density(q0.astype(float), qT.astype(float), 2.0, 0.001)
     assert np.allclose(states[0]["mu"][0], pol.basis.coefficients(d))
     # q_T = 0.8 / 0.5 / 0.2 strips: the time weights fall from left to right.
     assert d[0, 0] > d[20, 0] > d[-1, 0] > 0
