@@ -29,6 +29,7 @@ __all__ = [
     "format_table",
     "write_csv",
     "plot_metric",
+    "seed_independent_policies",
 ]
 
 #: Summary metrics, in table order, when the env's info has them.
@@ -241,15 +242,35 @@ def summary_rows(result: EvaluationResult) -> list[dict]:
     return out
 
 
+def seed_independent_policies(result: EvaluationResult) -> list[str]:
+    """Policies (with more than one run) whose runs all recorded exactly the same metrics."""
+    out = []
+    for spec in result.policies:
+        runs = result.runs_of(spec)
+        first = runs[0].metrics if runs else {}
+        if len(runs) > 1 and all(
+            r.metrics.keys() == first.keys() and all(np.array_equal(r.metrics[k], first[k]) for k in first) for r in runs
+        ):
+            out.append(spec)
+    return out
+
+
+def _cell(v) -> str:
+    if isinstance(v, tuple):
+        return f"{v[0]:+.4f} ± {v[1]:.4f}"
+    return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
 def format_table(rows: list[dict]) -> str:
     """A fixed-width text table of :func:`summary_rows`; ``a ± b`` is the mean and 95% CI half-width."""
     if not rows:
         return "(no finished runs)"
     cols = [c for c in rows[0] if c != "policy"]
-    cell = lambda v: f"{v[0]:+.4f} ± {v[1]:.4f}" if isinstance(v, tuple) else (f"{v:.2f}" if isinstance(v, float) else str(v))  # noqa: E731
-    table = [["policy", *cols]] + [[r["policy"], *(cell(r[c]) for c in cols)] for r in rows]
+    table = [["policy", *cols]] + [[r["policy"], *(_cell(r[c]) for c in cols)] for r in rows]
     widths = [max(len(line[i]) for line in table) for i in range(len(cols) + 1)]
-    lines = ["  ".join(s.ljust(w) if i == 0 else s.rjust(w) for i, (s, w) in enumerate(zip(line, widths))) for line in table]
+    lines = [
+        "  ".join(s.ljust(w) if i == 0 else s.rjust(w) for i, (s, w) in enumerate(zip(line, widths))) for line in table
+    ]
     lines.insert(1, "-" * len(lines[0]))
     return "\n".join(lines)
 

@@ -46,6 +46,7 @@ def run(args) -> int:
         format_table,
         parse_env_kwargs,
         plot_metric,
+        seed_independent_policies,
         split_policy_specs,
         summary_rows,
         write_csv,
@@ -73,18 +74,12 @@ def run(args) -> int:
     print(f"env {args.env}  seeds {seeds[0]}..{seeds[-1]}  steps <= {n_steps}  overrides {result.env_kwargs or '{}'}")
     print("final = at the last step, avg = time average over the episode; ± is the 95% CI half-width over seeds")
     print(format_table(rows))
-    same = [
-        spec
-        for spec in result.policies
-        if len(result.runs_of(spec)) > 1
-        and all(
-            all(len(a) == len(b) and (a == b).all() for a, b in zip(r.metrics.values(), result.runs_of(spec)[0].metrics.values()))
-            for r in result.runs_of(spec)
-        )
-    ]
+    same = seed_independent_policies(result)
     if same:
-        print(f"note: every seed gave the same episode for {same}: this env config does not randomise its "
-              "episodes (try --env-kwargs start=random or target=random)")
+        print(
+            f"note: every seed gave the same episode for {same}: this env config does not randomise its "
+            "episodes (try --env-kwargs start=random or target=random)"
+        )
     csv_path = write_csv(result, args.out / "metrics.csv")
     metric = args.metric or next((m for m in ("mean_error", "mean_deficit") if m in result.metric_names), "return")
     png_path = plot_metric(result, args.out / f"{metric}.png", metric)
