@@ -8,7 +8,7 @@ register_policy("greedy", "agents.greedy:make_greedy")
 register_policy("ergodic-uniform", "agents.ergodic:make_ergodic_uniform")
 register_policy("ergodic-clarity", "agents.ergodic:make_ergodic_clarity")
 # Landing (paper Fig. 4): nominal controller and the clarity HOCBF-QP safety filter on it.
-register_policy("landing-nominal", "agents.cbf:NominalLandingPolicy")
-register_policy("cbf-qp", "agents.cbf:CBFQPPolicy")
+register_policy("landing-nominal", "agents.cbf:make_nominal")
+register_policy("cbf-qp", "agents.cbf:make_cbf_qp")
 
 __all__ = ["POLICIES", "Policy", "make_policy", "register_policy"]

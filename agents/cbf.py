@@ -26,6 +26,7 @@ from clarity_gym.config import check_number
 from clarity_gym.dynamics import PlanarQuadrotor
 from clarity_gym.envs.landing import LandingConfig, split_observation
 
+from ._coverage import parse_options
 from .base import Policy
 
 __all__ = [
@@ -33,6 +34,8 @@ __all__ = [
     "NominalLandingPolicy",
     "CBFQPPolicy",
     "solve_cbf_qp",
+    "make_nominal",
+    "make_cbf_qp",
     "QP_STATUS",
     "INACTIVE",
     "ACTIVE",
@@ -229,6 +232,8 @@ class NominalLandingPolicy(Policy):
     their bounds. Stateless; acts on batches row by row (plain-float arithmetic, fast for one env).
     """
 
+    name = "landing-nominal"
+
     def __init__(self, observation_space, action_space, config: LandingConfig | None = None, gains: NominalGains | dict | None = None):
         super().__init__(observation_space, action_space, config if config is not None else LandingConfig())
         if not isinstance(self.config, LandingConfig):
@@ -282,6 +287,8 @@ class CBFQPPolicy(NominalLandingPolicy):
     construction; ``infeasible`` steps used the maximum-upward-thrust fallback.
     """
 
+    name = "cbf-qp"
+
     def __init__(self, observation_space, action_space, config: LandingConfig | None = None, gains=None, *, alpha1: float = 1.0, alpha2: float = 2.0, margin: float = 1e-3):
         super().__init__(observation_space, action_space, config, gains)
         self.cbf = LandingCBF.from_config(self.config, alpha1=alpha1, alpha2=alpha2, margin=margin)
@@ -301,3 +308,33 @@ class CBFQPPolicy(NominalLandingPolicy):
         self.last_info = info
         return self.normalise(T), state
 
+
+
+# ------------------------------------------------------------------------------------- registry
+_GAIN_OPTIONS = {f: getattr(NominalGains(), f) for f in NominalGains.__dataclass_fields__}
+_CBF_OPTIONS = {"alpha1": 1.0, "alpha2": 2.0, "margin": 1e-3}
+
+
+def _split_gains(opts: dict) -> tuple[dict, dict]:
+    """Spec options and keyword arguments -> (NominalGains fields, the rest); ``gains={...}`` merges in."""
+    extra = opts.pop("gains", None) or {}
+    if isinstance(extra, NominalGains):
+        extra = {f: getattr(extra, f) for f in _GAIN_OPTIONS}
+    gains = {k: v for k, v in opts.items() if k in _GAIN_OPTIONS}
+    return {**gains, **extra}, {k: v for k, v in opts.items() if k not in _GAIN_OPTIONS}
+
+
+def make_nominal(env, arg=None, **kwargs) -> NominalLandingPolicy:
+    """Registry factory: ``"landing-nominal"`` or ``"landing-nominal:descent_speed=2,kp_x=0.5"``
+    (any :class:`NominalGains` field)."""
+    opts = parse_options(arg, _GAIN_OPTIONS, "landing-nominal")
+    gains, rest = _split_gains({**opts, **kwargs})
+    return NominalLandingPolicy.from_env(env, gains=gains, **rest)
+
+
+def make_cbf_qp(env, arg=None, **kwargs) -> CBFQPPolicy:
+    """Registry factory: ``"cbf-qp"`` or ``"cbf-qp:alpha1=0.5,alpha2=1,margin=0"`` (plus any
+    :class:`NominalGains` field for the nominal controller it filters)."""
+    opts = parse_options(arg, {**_GAIN_OPTIONS, **_CBF_OPTIONS}, "cbf-qp")
+    gains, rest = _split_gains({**opts, **kwargs})
+    return CBFQPPolicy.from_env(env, gains=gains, **rest)

@@ -266,6 +266,18 @@ def test_nominal_violates_h_and_misses_where_cbf_does_not():
     assert np.mean(errors["nominal"]) > 0.5 > np.mean(errors["cbf"]) * 2
 
 
+def test_policy_spec_options_reach_the_policy():
+    env = gym.make("ClarityLanding-v0")
+    p = make_policy("cbf-qp:alpha1=0.5,alpha2=1,margin=0,descent_speed=2", env)
+    assert (p.cbf.alpha1, p.cbf.alpha2, p.cbf.margin, p.gains.descent_speed) == (0.5, 1, 0, 2)
+    assert make_policy("landing-nominal:kp_x=0.5", env).gains.kp_x == 0.5
+    assert make_policy("cbf-qp", env, alpha2=3.0, gains={"kv_z": 2.0}).cbf.alpha2 == 3.0
+    with pytest.raises(ValueError, match="alpha3"):
+        make_policy("cbf-qp:alpha3=1", env)
+    with pytest.raises(ValueError, match="alpha1"):
+        make_policy("landing-nominal:alpha1=1", env)
+
+
 def test_policies_act_on_batches_like_on_single_observations():
     env = gym.make("ClarityLanding-v0", obs_type="flat")
     policy = make_policy("cbf-qp", env)
@@ -289,3 +301,20 @@ def test_policy_rejects_nan_observation_and_non_landing_config():
         policy.predict(obs)
     with pytest.raises(ValueError, match="LandingConfig"):
         NominalLandingPolicy(env.observation_space, env.action_space, config={"mass": 1.0})
+
+
+def test_fig4_script_reproduces_the_paper_qualitatively(tmp_path):
+    """Fig. 4: the nominal controller violates h and misses; the CBF-QP keeps h >= 0 and lands closer."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "fig4_landing.py"
+    spec = importlib.util.spec_from_file_location("fig4_landing", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "fig4.png"
+    summary = mod.main(["--seeds", "2", "--out", str(out)])
+    assert out.stat().st_size > 10_000 and out.with_suffix(".csv").exists()
+    assert summary["nominal"]["min_h"] < 0 <= summary["cbf"]["min_h"]
+    assert summary["cbf"]["t_land"] > summary["nominal"]["t_land"]
+    assert summary["cbf"]["final_clarity"] > summary["nominal"]["final_clarity"]
