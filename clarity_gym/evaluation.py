@@ -220,11 +220,18 @@ def _run_episode(env, spec, policy, seed, max_steps, bar) -> RunRecord:
 
 
 # --------------------------------------------------------------------------------------- reporting
-def summary_rows(result: EvaluationResult) -> list[dict]:
+def summary_rows(result: EvaluationResult, metrics=None) -> list[dict]:
     """Per policy: final and time-averaged value (mean, 95% CI half-width over seeds) of each summary
-    metric (``mean_error``, ``mean_deficit`` where the env reports them, else ``return``), the final
-    return, mean steps, and wall time."""
-    names = [m for m in SUMMARY_METRICS if m in result.metric_names] or ["return"]
+    metric (``metrics``; default ``mean_error``, ``mean_deficit`` where the env reports them), the final
+    return, mean steps, and wall time. An unrecorded metric raises ``ValueError`` naming it."""
+    if metrics is None:
+        names = [m for m in SUMMARY_METRICS if m in result.metric_names]
+    else:
+        names = list(metrics)
+        bad = [m for m in names if result.runs and m not in result.metric_names]
+        if bad:
+            raise ValueError(f"metrics {bad} were not recorded; recorded: {result.metric_names}")
+    names = [m for m in names if m != "return"]
     out = []
     for spec in result.policies:
         runs = result.runs_of(spec)

@@ -52,6 +52,9 @@ def test_bad_inputs_fail_clearly(tmp_path, capsys):
     assert "horizn" in capsys.readouterr().err
     assert main(["evaluate", "--policies", "ergodic-clarity:mods=3", "--out", str(tmp_path), "--no-progress"]) == 2
     assert "mods" in capsys.readouterr().err
+    for flag in ("--metrics", "--metric"):
+        assert main(["evaluate", "--seeds", "1", "--steps", "2", flag, "nosuch", "--out", str(tmp_path), "--no-progress"]) == 2
+        assert "nosuch" in capsys.readouterr().err
     with pytest.raises(ValueError, match="key=value"):
         parse_env_kwargs(["horizon"])
     with pytest.raises(ValueError, match="max_steps"):

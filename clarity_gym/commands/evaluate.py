@@ -34,6 +34,11 @@ def add_parser(sub):
         help="env config overrides, e.g. terminate_at_target=False start=random",
     )
     p.add_argument("--out", type=Path, default=Path("outputs/evaluate"), help="output folder (default: %(default)s)")
+    p.add_argument(
+        "--metrics",
+        default=None,
+        help="comma-separated info keys to summarise (default: mean_error,mean_deficit where recorded)",
+    )
     p.add_argument("--metric", default=None, help="metric to plot (default: mean_error when recorded)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -69,7 +74,13 @@ def run(args) -> int:
     if not result.runs:
         print("interrupted before any run finished", file=sys.stderr)
         return 130
-    rows = summary_rows(result)
+    try:
+        rows = summary_rows(result, args.metrics.split(",") if args.metrics else None)
+        if args.metric is not None and args.metric not in result.metric_names:
+            raise ValueError(f"metric {args.metric!r} was not recorded; recorded: {result.metric_names}")
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     n_steps = max(r.steps for r in result.runs)
     print(f"env {args.env}  seeds {seeds[0]}..{seeds[-1]}  steps <= {n_steps}  overrides {result.env_kwargs or '{}'}")
     print("final = at the last step, avg = time average over the episode; ± is the 95% CI half-width over seeds")
