@@ -106,6 +106,17 @@ def test_reflecting_walls_do_not_stick_where_the_naive_law_does():
     assert deficit["reflect"] < deficit["clip"] / 3, deficit
 
 
+def test_twist_breaks_the_diagonal_symmetry_of_the_paper_setup():
+    """Square, uniform target, start (0.2, 0.2): without the twist SMC never leaves the diagonal."""
+    env = gym.make("ClarityCoverage-v0", terminate_at_target=False)
+    _, _, xs = rollout(env, make_policy("ergodic-uniform:twist=0", env), 0, 300)
+    assert np.array_equal(xs[:, 0], xs[:, 1])
+    stuck = rollout.last_info["mean_deficit"]
+    _, _, xs = rollout(env, make_policy("ergodic-uniform", env), 0, 300)
+    assert np.max(np.abs(xs[:, 0] - xs[:, 1])) > 0.5
+    assert rollout.last_info["mean_deficit"] < 0.5 * stuck, (rollout.last_info["mean_deficit"], stuck)
+
+
 def test_reflected_step_stays_inside_and_keeps_speed_limit():
     env = gym.make("ClarityCoverage-v0")
     pol = make_policy("ergodic-uniform", env)
