@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 
 from clarity_gym.clarity import clarity_rate, information_rate
@@ -87,8 +88,6 @@ def solve_cbf_qp(u_ref, a, b, lo, hi, tol: float = 1e-10):
         u = [ui + lam * ai for ui, ai in zip(ur, al)]
         if all(li - tol <= ui <= hi_ + tol for ui, li, hi_ in zip(u, lol, hil)):
             return np.minimum(np.maximum(np.array(u), lo), hi), ACTIVE
-    import daqp  # noqa: PLC0415  (a compiled extension; imported once, then cached by Python)
-
     bu = np.concatenate([hi, [_INF]])
     bl = np.concatenate([lo, [b]])
     x, _, flag, _ = daqp.solve(np.eye(n), -u_ref, a[None, :], bu, bl, np.zeros(n + 1, np.int32))

@@ -220,9 +220,10 @@ def test_random_site_is_drawn_from_the_prior():
         ("site_drift", 1),
     ],
 )
-def test_invalid_config_raises_naming_the_key(key, value):
-    with pytest.raises(ValueError, match=key):
+def test_invalid_config_raises_naming_the_key_and_value(key, value):
+    with pytest.raises(ValueError, match=key) as err:
         gym.make(ENV_ID, **{key: value})
+    assert repr(value) in str(err.value)
 
 
 def test_unknown_key_raises():
@@ -234,8 +235,9 @@ def test_unknown_key_raises():
 def test_non_finite_action_raises(bad):
     env = gym.make(ENV_ID)
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="finite") as err:
         env.step(np.array(bad, np.float32))
+    assert ("nan" if np.isnan(bad).any() else "inf") in str(err.value)
 
 
 def test_wrong_action_shape_raises():
