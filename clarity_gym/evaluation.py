@@ -154,11 +154,15 @@ def evaluate(
     env_kwargs: dict | None = None,
     max_steps: int | None = None,
     progress: bool = True,
+    vector: bool = False,
 ) -> EvaluationResult:
     """Run every policy spec (``"name"`` or ``"name:arg"`` of :data:`agents.POLICIES`) on every seed.
 
     Each run: ``gym.make(env_id, **env_kwargs)``, ``policy.reset()``, ``env.reset(seed=seed)``, then
-    ``policy.predict(obs, deterministic=True)`` until the episode ends or ``max_steps``. Ctrl-C stops the
+    ``policy.predict(obs, deterministic=True)`` until the episode ends or ``max_steps``. With
+    ``vector=True`` all seeds of a policy run at once in ``gym.make_vec`` (the env's native vector env
+    where it registers one, else a ``SyncVectorEnv``), the policy predicting on the batch; the episodes are
+    the same, and each run's wall time is the batch's divided by the number of seeds. Ctrl-C stops the
     evaluation cleanly: the finished runs are kept and ``result.interrupted`` is set.
     """
     import gymnasium as gym
@@ -184,6 +188,10 @@ def evaluate(
         bar = tqdm(total=total, disable=not progress, unit="step", dynamic_ncols=True)
         try:
             for spec, policy in built.items():
+                if vector:
+                    bar.set_postfix_str(f"{spec} seeds {seeds[0]}..{seeds[-1]}")
+                    result.runs.extend(_run_vector(env_id, env_kwargs, spec, policy, seeds, max_steps, per_run, bar))
+                    continue
                 for seed in seeds:
                     bar.set_postfix_str(f"{spec} seed {seed}")
                     run = _run_episode(env, spec, policy, seed, max_steps, bar)
@@ -217,6 +225,58 @@ def _run_episode(env, spec, policy, seed, max_steps, bar) -> RunRecord:
     keys = [k for k in rows[-1] if all(k in r for r in rows)]
     metrics = {k: np.array([r[k] for r in rows]) for k in keys}
     return RunRecord(spec, seed, metrics, n, bool(terminated), time.perf_counter() - t0)
+
+
+def _run_vector(env_id, env_kwargs, spec, policy, seeds, max_steps, per_run, bar) -> list[RunRecord]:
+    import gymnasium as gym
+
+    B = len(seeds)
+    native = gym.spec(env_id).vector_entry_point is not None
+    venv = gym.make_vec(env_id, num_envs=B, vectorization_mode="vector_entry_point" if native else "sync", **env_kwargs)
+    try:
+        t0 = time.perf_counter()
+        obs, info = venv.reset(seed=seeds)
+        rows = [[{**_scalar_metrics(_row(info, i, B)), "return": 0.0}] for i in range(B)]
+        ret, steps = np.zeros(B), np.zeros(B, dtype=np.int64)
+        done, terminated = np.zeros(B, bool), np.zeros(B, bool)
+        state, start = None, np.ones(B, bool)
+        while not done.all():
+            action, state = policy.predict(obs, state=state, episode_start=start, deterministic=True)
+            start = np.zeros(B, bool)
+            obs, reward, term, trunc, info = venv.step(action)
+            reward, term, trunc = (np.asarray(a).reshape(B) for a in (reward, term, trunc))
+            live = np.flatnonzero(~done)
+            for i in live:
+                ret[i] += float(reward[i])
+                steps[i] += 1
+                rows[i].append({**_scalar_metrics(_row(info, i, B)), "return": ret[i]})
+            bar.update(len(live))
+            ended = ~done & (term | trunc | ((steps >= max_steps) if max_steps is not None else False))
+            terminated |= ended & term
+            done |= ended
+        wall = (time.perf_counter() - t0) / B
+    finally:
+        venv.close()
+    if per_run:
+        bar.update(int(np.sum(np.maximum(per_run - steps, 0))))
+    runs = []
+    for i, seed in enumerate(seeds):
+        keys = [k for k in rows[i][-1] if all(k in r for r in rows[i])]
+        metrics = {k: np.array([r[k] for r in rows[i]]) for k in keys}
+        runs.append(RunRecord(spec, seed, metrics, int(steps[i]), bool(terminated[i]), wall))
+    return runs
+
+
+def _row(info: dict, i: int, B: int) -> dict:
+    """Env ``i``'s entries of a vector env's ``info`` dict (per-env arrays; ``_key`` masks skipped)."""
+    out = {}
+    for k, v in info.items():
+        if k.startswith("_") or isinstance(v, dict):
+            continue
+        a = np.asarray(v)
+        if a.shape[:1] == (B,):
+            out[k] = a[i]
+    return out
 
 
 # --------------------------------------------------------------------------------------- reporting

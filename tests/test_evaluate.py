@@ -78,6 +78,23 @@ def test_metrics_match_the_env_and_runs_are_reproducible():
     assert row["mean_error_avg"][0] == pytest.approx(vals[:, 1:].mean())
 
 
+def test_vector_mode_runs_the_same_episodes():
+    """All seeds at once in the native vector env, the policies predicting on the batch, give the same
+    curves as one env per seed (to float rounding: the batched clarity update sums in another order)."""
+    kw = {"start": "random", "grid_shape": (20, 20)}
+    specs = ["greedy", "ergodic-uniform", "ergodic-clarity"]
+    a = evaluate("ClarityCoverage-v0", specs, [0, 1, 2], kw, max_steps=60, progress=False)
+    b = evaluate("ClarityCoverage-v0", specs, [0, 1, 2], kw, max_steps=60, progress=False, vector=True)
+    assert [(r.policy, r.seed, r.steps) for r in a.runs] == [(r.policy, r.seed, r.steps) for r in b.runs]
+    for ra, rb in zip(a.runs, b.runs):
+        for k in ("mean_error", "mean_deficit", "t", "return"):
+            np.testing.assert_allclose(ra.metrics[k], rb.metrics[k], atol=1e-5)
+    # early termination inside a batch: every env ends at its first step
+    c = evaluate("ClarityCoverage-v0", ["greedy"], [0, 1], {"target": "uniform", "target_kwargs": {"level": 0.05}},
+                 progress=False, vector=True)
+    assert [(r.steps, r.terminated) for r in c.runs] == [(1, True), (1, True)]
+
+
 def test_early_episode_ends_are_padded_with_their_last_value():
     # every cell already meets a target of 0.05 (q0 = 0.1): the episode terminates at its first step
     res = evaluate("ClarityCoverage-v0", ["greedy"], [0], {"target": "uniform", "target_kwargs": {"level": 0.05}},

@@ -40,6 +40,11 @@ def add_parser(sub):
         help="comma-separated info keys to summarise (default: mean_error,mean_deficit where recorded)",
     )
     p.add_argument("--metric", default=None, help="metric to plot (default: mean_error when recorded)")
+    p.add_argument(
+        "--vector",
+        action="store_true",
+        help="run all seeds of a policy at once in the env's vector env, predicting on the batch",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -67,7 +72,9 @@ def run(args) -> int:
         return 2
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
     try:
-        result = evaluate(args.env, specs, seeds, parse_env_kwargs(args.env_kwargs), args.steps, not args.no_progress)
+        result = evaluate(
+            args.env, specs, seeds, parse_env_kwargs(args.env_kwargs), args.steps, not args.no_progress, args.vector
+        )
     except ValueError as e:  # a bad env override, policy option or step count: say which
         print(f"error: {e}", file=sys.stderr)
         return 2
