@@ -251,6 +251,26 @@ def test_cbf_keeps_h_nonnegative_and_lands(options, seed):
     assert info["landing_error"] < 0.5
 
 
+def test_cbf_reports_infeasible_steps_in_closed_loop_and_falls_back_safely():
+    """Diving at 10 m/s from 12 m, half a g of upward thrust cannot stop the vehicle in time: the QP turns
+    infeasible, ``last_info`` says so, full thrust is applied, and the episode still ends in a landing."""
+    env = gym.make("ClarityLanding-v0")
+    policy = make_policy("cbf-qp", env)
+    obs, _ = env.reset(seed=0, options={"start": (0.0, 12.0), "start_velocity": (0.0, -10.0)})
+    seen_infeasible = False
+    while True:
+        action, _ = policy.predict(obs)
+        if policy.last_info["status"][0] == INFEASIBLE:
+            seen_infeasible = True
+            assert policy.last_info["residual"][0] < 0
+            np.testing.assert_allclose(action, [1.0, 1.0])
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    assert seen_infeasible and policy.status_counts[INFEASIBLE] > 0
+    assert info["landed"] and not info["crashed"]
+
+
 def test_nominal_violates_h_and_misses_where_cbf_does_not():
     env = gym.make("ClarityLanding-v0")
     nominal, cbf = make_policy("landing-nominal", env), make_policy("cbf-qp", env)
