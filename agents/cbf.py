@@ -83,7 +83,7 @@ def solve_cbf_qp(u_ref, a, b, lo, hi, tol: float = 1e-10):
         return u_ref.copy(), INACTIVE
     if best < b - tol * max(1.0, abs(b)):
         return _least_violating(u_ref, a, lo, hi), INFEASIBLE
-    if s > 0.0:
+    if s > 0.0 and aa > 0.0:
         lam = s / aa
         u = [ui + lam * ai for ui, ai in zip(ur, al)]
         if all(li - tol <= ui <= hi_ + tol for ui, li, hi_ in zip(u, lol, hil)):
@@ -108,7 +108,7 @@ def _phi(z):
 
 @dataclass(frozen=True)
 class LandingCBF:
-    """The clarity HOCBF of the landing task, for a vehicle ``dynamics`` and a sensor ``gain * 1/R(x)``.
+    """The clarity HOCBF of the landing task, for a vehicle ``dynamics`` and information rate ``C^2 / R(x)``.
 
     ``noise`` is a noise model ``R(x)`` with ``derivative(x) = dR/dx2`` (e.g.
     :class:`clarity_gym.sensing.AltitudeNoise`). ``alpha1``, ``alpha2`` are the linear class-K gains

@@ -192,6 +192,8 @@ def test_qp_u_independent_constraint_is_infeasible_or_inactive_and_never_crashes
     assert status == INACTIVE and np.allclose(u, [0.2, 0.3])
     u, status = solve_cbf_qp([3.0, -2.0], [0.0, 0.0], -1.0, [0.0, 0.0], [1.0, 1.0])
     assert status == BOUNDS and np.allclose(u, [1.0, 0.0])
+    u, status = solve_cbf_qp([0.2, 0.3], [0.0, 0.0], 1e-12, [0.0, 0.0], [1.0, 1.0])  # within tolerance
+    assert status in (BOUNDS, INFEASIBLE) and np.allclose(u, [0.2, 0.3])
 
 
 def test_cbf_filter_reports_infeasibility_and_falls_back_to_full_thrust():
