@@ -146,6 +146,7 @@ class CoverageModel:
     def __init__(self, config: CoverageConfig, device=None, dtype=None):
         self.config = config
         self.device, self.dtype = _backend_of(device, dtype)
+        self._np_dtype = np.dtype(str(self.dtype).split(".")[-1])  #: numpy twin of ``dtype``
         self.grid = config.grid
         self.dynamics = config.make_dynamics()
         self.sensor = config.make_sensor()
@@ -207,41 +208,43 @@ class CoverageModel:
         """One initial state per generator in ``rngs``; row ``i`` equals ``reset(rngs[i], 1)``.
 
         ``configs`` (optional, one per row) are configs that differ from :attr:`config` only in
-        :data:`RESET_KEYS` (start, heading, target map, q0). Targets that do not depend on the random
-        generator (named ``strips``/``uniform`` or arrays) are built once per config.
+        :data:`RESET_KEYS` (start, heading, target map, q0). Only random starts and random targets
+        are drawn row by row (each from its row's generator, start first, as in :meth:`reset`); targets
+        that need no generator (named ``strips``/``uniform``, or arrays) are built once per config.
         """
         B = len(rngs)
         configs = [self.config] * B if configs is None else list(configs)
         if len(configs) != B:
             raise ValueError(f"reset_many needs one config per generator, got {len(configs)} for {B}")
-        n = self.dynamics.state_dim
-        x = np.zeros((B, n))
-        q = np.empty((B, *self.grid.shape))
-        q_target = np.empty((B, *self.grid.shape))
-        cache = {}
-        for i, (rng, cfg) in enumerate(zip(rngs, configs)):
+        groups: dict[int, tuple[CoverageConfig, list[int]]] = {}
+        for i, cfg in enumerate(configs):
+            groups.setdefault(id(cfg), (cfg, []))[1].append(i)
+        x = np.zeros((B, self.dynamics.state_dim))
+        q = np.empty((B, *self.grid.shape), self._np_dtype)
+        q_target = np.empty((B, *self.grid.shape), self._np_dtype)
+        for cfg, rows in groups.values():
             if cfg is not self.config and _differs_outside_reset_keys(cfg, self.config):
                 raise ValueError(f"reset_many configs may differ only in {sorted(RESET_KEYS)}")
             if cfg.start == "random":
-                x[i, :2] = rng.uniform(self.grid.low, self.grid.high, size=(1, 2))[0]
+                for i in rows:
+                    x[i, :2] = rngs[i].uniform(self.grid.low, self.grid.high, size=(1, 2))[0]
             else:
-                x[i, :2] = cfg.start
+                x[rows, :2] = cfg.start
             if cfg.dynamics == "dubins":
-                x[i, 2] = cfg.heading
+                x[rows, 2] = cfg.heading
             if isinstance(cfg.target, str) and cfg.target not in _RNG_FREE_TARGETS:
-                q_target[i] = make_target(cfg.target, self.grid, rng, **cfg.target_kwargs)
+                for i in rows:
+                    q_target[i] = make_target(cfg.target, self.grid, rngs[i], **cfg.target_kwargs)
             else:
-                if id(cfg) not in cache:
-                    cache[id(cfg)] = make_target(cfg.target, self.grid, rng, **cfg.target_kwargs)
-                q_target[i] = cache[id(cfg)]
-            q[i] = float(cfg.q0)
+                q_target[rows] = make_target(cfg.target, self.grid, None, **cfg.target_kwargs)
+            q[rows] = float(cfg.q0)
         deficit = _mean_deficit(q, q_target)
         return self._on_backend(CoverageState(x, q, q_target, np.zeros(B, dtype=np.int64), deficit))
 
     def _on_backend(self, state: CoverageState) -> CoverageState:
-        """A float64 numpy state (from reset) moved to this model's backend and map dtype."""
-        if self.xp is np:
-            if self.dtype == np.float64:
+        """A numpy state (from reset) moved to this model's backend and map dtype."""
+        if self.device is None:
+            if state.q.dtype == self.dtype and state.q_target.dtype == self.dtype:
                 return state
             q, qt = state.q.astype(self.dtype), state.q_target.astype(self.dtype)
             return CoverageState(state.x, q, qt, state.step, _mean_deficit(q, qt).astype(np.float64))
@@ -280,12 +283,14 @@ class CoverageModel:
         x = state.x
         q = update_clarity_map(state.q, cfg.Q, x, self.sensor, self.grid, cfg.dt)
         x = self.dynamics.step(x, self.control(action), cfg.dt)
+        step = state.step + 1
         if self.device is None:
             x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
+            t = step * cfg.dt
         else:
             x[:, :2] = x[:, :2].clamp(self._pos_low_t, self._pos_high_t)
-        step = state.step + 1
-        metrics = coverage_metrics(q, state.q_target, self._time(step))
+            t = step.double() * cfg.dt
+        metrics = coverage_metrics(q, state.q_target, t)
         deficit = metrics["mean_deficit"]
         reward = state.deficit - deficit
         if cfg.terminate_at_target:
@@ -323,7 +328,7 @@ def coverage_metrics(q, q_target, t) -> dict:
         deficit = d.clamp_(min=0.0).sum(1).double() / n
         below = d.sign_().sum(1).double()  # count of d > 0 (exact: integers in float)
         return {"mean_deficit": deficit, "mean_error": error, "fraction_at_target": 1.0 - below / n, "t": t}
-    below = np.count_nonzero(d > 0, axis=1)
+    below = (d > 0).sum(1)
     error = d.sum(1) / -n
     deficit = np.maximum(d, 0.0, out=d).sum(1) / n  # d is a temporary: clamp it in place
     if d.dtype != np.float64:

@@ -46,8 +46,8 @@ class ClarityCoverageVectorEnv(VectorEnv):
       reset observation, zero reward and ``False`` flags, ignoring that env's action) or ``SAME_STEP``
       (the ending step returns the reset observation and puts the last one in ``infos["final_obs"]``,
       with ``infos["final_info"]``). ``metadata["autoreset_mode"]`` says which.
-    - ``chunk_size``: envs per core call (numpy default 128, so that a chunk's maps stay in cache
-      between the passes of one step; torch default: the whole batch).
+    - ``chunk_size``: envs per core call (numpy default 1024, which keeps every temporary map array
+      small enough for the allocator to reuse; torch default: the whole batch).
     - ``max_episode_steps``: optional extra step limit (truncation), like ``gym.make``'s ``TimeLimit``.
 
     ## Seeding
@@ -109,7 +109,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
         self.device = self.model.device
         self._torch = self.device is not None
         if chunk_size is None:
-            chunk_size = self.num_envs if self._torch else 128
+            chunk_size = self.num_envs if self._torch else 1024
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
             raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
         self.chunk_size = int(min(chunk_size, self.num_envs))

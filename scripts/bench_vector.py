@@ -1,0 +1,175 @@
+"""Throughput of ClarityCoverage-v0: single env, SyncVectorEnv of N single envs, native vector env.
+
+Prints env-steps/s and cell-updates/s (env-steps/s x cells per map; every cell's clarity is advanced
+every step) for each backend and N on the default 50 x 50 map, all measured in one run, with ratios to
+SyncVectorEnv at the same N and to the single env, and checks the targets (native >= 3x SyncVectorEnv at
+N = 64; >= 1e8 cell-updates/s on one core). Resets are timed separately ("reset ms": one reset of all N
+envs); an episode is 500 steps, so a full reset adds reset_ms / 500 per step.
+
+    python scripts/bench_vector.py                       # CPU, one thread, N = 16 64 256 1024
+    python scripts/bench_vector.py --device cuda --backends torch --n 1024 16384 65536 262144
+
+Writes ``outputs/bench_vector.csv``. Ctrl-C stops early and still prints what was measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+# One core for the one-core figure: fix the thread pools before numpy/torch load them.
+_THREADS = "1"
+if "--threads" in sys.argv:
+    _THREADS = sys.argv[sys.argv.index("--threads") + 1]
+for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_v] = _THREADS
+
+import csv  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+import clarity_gym  # noqa: E402,F401
+from clarity_gym.envs.coverage_vector import ClarityCoverageVectorEnv  # noqa: E402
+
+ID = "ClarityCoverage-v0"
+BACKENDS = ("single", "sync", "numpy", "numpy64", "torch")
+LABELS = {
+    "single": "single env",
+    "sync": "SyncVectorEnv",
+    "numpy": "native numpy f32",
+    "numpy64": "native numpy f64",
+    "torch": "native torch f32",
+}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--n", type=int, nargs="+", default=[16, 64, 256, 1024], help="numbers of envs")
+    p.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
+    p.add_argument("--device", default="cpu", help="torch device of the 'torch' backend (cpu, cuda, ...)")
+    p.add_argument("--seconds", type=float, default=1.0, help="timed seconds per measurement (best of --repeats)")
+    p.add_argument("--repeats", type=int, default=3, help="timed repeats per measurement; the best is kept")
+    p.add_argument("--threads", type=int, default=1, help="CPU threads for numpy/torch (default 1: the one-core figure)")
+    p.add_argument("--out", default="outputs/bench_vector.csv")
+    return p.parse_args(argv)
+
+
+def make(backend, n, device):
+    if backend == "single":
+        return gym.make(ID)
+    if backend == "sync":
+        return gym.make_vec(ID, num_envs=n, vectorization_mode="sync")
+    if backend == "numpy":
+        return gym.make_vec(ID, num_envs=n, dtype="float32")
+    if backend == "numpy64":
+        return gym.make_vec(ID, num_envs=n, dtype="float64")
+    return gym.make_vec(ID, num_envs=n, dtype="float32", device=device)
+
+
+def measure(backend, n, args, sync_device):
+    """(env-steps/s, reset seconds) for one backend and batch size."""
+    env = make(backend, n, args.device)
+    t0 = time.perf_counter()
+    env.reset(seed=0)
+    sync_device()
+    reset_s = time.perf_counter() - t0
+    rng = np.random.default_rng(0)
+    batch = 1 if backend == "single" else n
+    shape = env.action_space.shape
+    actions = [rng.uniform(-1, 1, shape).astype(np.float32) for _ in range(8)]
+    if backend == "torch":
+        import torch
+
+        actions = [torch.as_tensor(a, device=args.device) for a in actions]
+    step = env.step
+    for a in actions[:3]:  # warm-up
+        step(a)
+    sync_device()
+    best = 0.0
+    for _ in range(args.repeats):
+        k, t0 = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                out = step(a)
+                if backend == "single" and (out[2] or out[3]):
+                    env.reset()
+            k += len(actions)
+            sync_device()
+            dt = time.perf_counter() - t0
+            if dt >= args.seconds:
+                break
+        best = max(best, k * batch / dt)
+    env.close()
+    return best, reset_s
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    use_cuda = "torch" in args.backends and torch.device(args.device).type == "cuda"
+
+    def sync_device():
+        if use_cuda:
+            torch.cuda.synchronize()
+
+    cells = int(np.prod(gym.make(ID).unwrapped.config.grid_shape))
+    jobs = [("single", 1)] if "single" in args.backends else []
+    jobs += [(b, n) for n in args.n for b in args.backends if b != "single"]
+    load0 = os.getloadavg()
+    dev = torch.cuda.get_device_name(args.device) if use_cuda else f"{os.cpu_count()} CPU cores"
+    print(f"ClarityCoverage-v0 throughput, {cells} cells per map; {dev}; threads={args.threads}; "
+          f"load average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
+    rows = []
+    try:
+        for backend, n in tqdm(jobs, desc="bench", unit="run", leave=False):
+            rate, reset_s = measure(backend, n, args, sync_device)
+            rows.append(dict(backend=backend, n=n, env_steps_per_s=rate, cell_updates_per_s=rate * cells, reset_ms=reset_s * 1e3))
+    except KeyboardInterrupt:
+        print("interrupted: partial results", file=sys.stderr)
+    load1 = os.getloadavg()
+
+    single = next((r["env_steps_per_s"] for r in rows if r["backend"] == "single"), None)
+    sync = {r["n"]: r["env_steps_per_s"] for r in rows if r["backend"] == "sync"}
+    print(f"{'backend':<18}{'N':>7}{'env-steps/s':>14}{'cell-upd/s':>12}{'x sync':>9}{'x single':>10}{'reset ms':>10}")
+    for r in rows:
+        xs = r["env_steps_per_s"] / sync[r["n"]] if r["n"] in sync and r["backend"] != "single" else float("nan")
+        x1 = r["env_steps_per_s"] / single if single else float("nan")
+        r["x_sync"], r["x_single"] = xs, x1
+        label = LABELS[r["backend"]] + (f" ({args.device})" if r["backend"] == "torch" and args.device != "cpu" else "")
+        print(f"{label:<18}{r['n']:>7}{r['env_steps_per_s']:>14.4g}{r['cell_updates_per_s']:>12.3g}{xs:>9.2f}{x1:>10.2f}{r['reset_ms']:>10.1f}")
+    print(f"load average after: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} (the machine may be shared; rates are best of {args.repeats})")
+
+    native = [r for r in rows if r["backend"] in ("numpy", "numpy64", "torch")]
+    at64 = [r for r in native if r["n"] == 64 and 64 in sync]
+    if at64:
+        best = max(at64, key=lambda r: r["x_sync"])
+        ok = best["x_sync"] >= 3.0
+        print(f"target native >= 3x SyncVectorEnv at N=64: {LABELS[best['backend']]} {best['x_sync']:.1f}x  {'PASS' if ok else 'FAIL'}")
+    if native:
+        best = max(native, key=lambda r: r["cell_updates_per_s"])
+        ok = best["cell_updates_per_s"] >= 1e8
+        print(f"target >= 1e8 cell-updates/s (threads={args.threads}): {LABELS[best['backend']]} N={best['n']} "
+              f"{best['cell_updates_per_s']:.3g}  {'PASS' if ok else 'FAIL'}")
+        bt = [r for r in native if r["backend"] == "torch"]
+        if use_cuda and bt:
+            b = max(bt, key=lambda r: r["env_steps_per_s"])
+            print(f"GPU goal >= 1e6 env-steps/s: N={b['n']} {b['env_steps_per_s']:.3g}  {'PASS' if b['env_steps_per_s'] >= 1e6 else 'FAIL'}")
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["backend", "n", "env_steps_per_s", "cell_updates_per_s", "x_sync", "x_single", "reset_ms"])
+        w.writeheader()
+        w.writerows({k: r.get(k) for k in w.fieldnames} for r in rows)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
