@@ -25,7 +25,7 @@ import numpy as np
 from clarity_gym.clarity import clarity_rate, information_rate
 from clarity_gym.config import check_number
 from clarity_gym.dynamics import PlanarQuadrotor
-from clarity_gym.envs.landing import LandingConfig, split_observation
+from clarity_gym.envs.landing import LandingConfig, landing_barrier, split_observation, thrusts_to_action
 
 from ._coverage import parse_options
 from .base import Policy
@@ -33,6 +33,7 @@ from .base import Policy
 __all__ = [
     "LandingCBF",
     "NominalLandingPolicy",
+    "NominalGains",
     "CBFQPPolicy",
     "solve_cbf_qp",
     "make_nominal",
@@ -134,7 +135,6 @@ class LandingCBF:
         # u = G T maps rotor thrusts to (u1, u2); built from the dynamics' own map.
         G = np.asarray(self.dynamics.from_rotor_thrusts(np.eye(2))).T
         object.__setattr__(self, "_G", G)
-        object.__setattr__(self, "_G_inv", np.linalg.inv(G))
         object.__setattr__(self, "_lo", np.zeros(2))
         object.__setattr__(self, "_hi", np.full(2, float(self.dynamics.max_rotor_thrust)))
 
@@ -167,8 +167,8 @@ class LandingCBF:
         dgamma = -gamma * float(self.noise.derivative(x)) / R
         F = float(clarity_rate(q, gamma, self.Q))
         dFdq = -2.0 * gamma * (1.0 - q) - 2.0 * self.Q * q
-        phi, dphi, ddphi = _phi(x2)
-        h = q - phi
+        _, dphi, ddphi = _phi(x2)
+        h = landing_barrier(x2, q)
         Lfh = F - dphi * v
         Lf2h = dgamma * (1.0 - q) ** 2 * v + dFdq * F - ddphi * v * v + dphi * self.dynamics.gravity
         LgLfh = (-dphi * math.cos(th) / self.dynamics.mass, 0.0)
@@ -194,10 +194,6 @@ class LandingCBF:
         T, status = solve_cbf_qp(T_nom, a, b, self._lo, self._hi)
         t0, t1 = T.tolist()
         return T, {"h": h, "psi1": psi1, "status": status, "residual": float(a[0]) * t0 + float(a[1]) * t1 - b}
-
-    def rotor_thrusts(self, u):
-        """``(u1, u2) -> (T1, T2)`` through the inverse of the dynamics' rotor map."""
-        return self._G_inv @ np.asarray(u, np.float64)
 
 
 @dataclass(frozen=True)
@@ -260,8 +256,8 @@ class NominalLandingPolicy(Policy):
         return np.array([T1, T2])
 
     def normalise(self, T):
-        """Rotor thrusts to the env's action ``2 T / T_max - 1`` (inverse of ``LandingModel.rotor_thrusts``)."""
-        return 2.0 * np.asarray(T) / self._T_max - 1.0
+        """Rotor thrusts to the env's action (:func:`clarity_gym.envs.landing.thrusts_to_action`)."""
+        return thrusts_to_action(T, self._T_max)
 
     def _rows(self, observation):
         x, est, q = split_observation(observation)
@@ -306,7 +302,6 @@ class CBFQPPolicy(NominalLandingPolicy):
         np.add.at(self.status_counts, info["status"], 1)
         self.last_info = info
         return self.normalise(T), state
-
 
 
 # ------------------------------------------------------------------------------------- registry

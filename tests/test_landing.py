@@ -266,3 +266,12 @@ def test_env_pickles_after_rendering():
     clone = pickle.loads(pickle.dumps(env))
     a = np.array([0.1, 0.2], np.float32)
     np.testing.assert_array_equal(clone.step(a)[0]["state"], env.step(a)[0]["state"])
+
+
+def test_action_thrust_maps_are_inverse_and_span_the_rotor_range():
+    from clarity_gym.envs.landing import action_to_thrusts, thrusts_to_action
+
+    T_max = LandingConfig().make_dynamics().max_rotor_thrust
+    a = np.random.default_rng(0).uniform(-1, 1, (50, 2))
+    np.testing.assert_allclose(thrusts_to_action(action_to_thrusts(a, T_max), T_max), a, atol=1e-12)
+    np.testing.assert_allclose(action_to_thrusts(np.array([[-1, 1], [-3, 3]]), T_max), [[0, T_max], [0, T_max]])

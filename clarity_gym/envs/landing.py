@@ -33,6 +33,9 @@ __all__ = [
     "ClarityLandingEnv",
     "landing_barrier",
     "kalman_site_update",
+    "action_to_thrusts",
+    "thrusts_to_action",
+    "split_observation",
     "OBS_TYPES",
 ]
 
@@ -44,6 +47,17 @@ def landing_barrier(x2, q):
     """The paper's safe set ``h(x, q) = q - 4 / (4 + x2^2) >= 0``, i.e. ``x2 >= 2 sigma`` with
     ``sigma^2 = 1/q - 1`` (Sec. IV-D). Works on floats and arrays."""
     return q - 4.0 / (4.0 + x2 * x2)
+
+
+def action_to_thrusts(action, max_rotor_thrust):
+    """Normalised action in ``[-1, 1]^2`` (clipped) to rotor thrusts ``T_i = (a_i + 1)/2 * max_rotor_thrust``."""
+    a = np.minimum(np.maximum(action, -1.0), 1.0)
+    return (a + 1.0) * (0.5 * max_rotor_thrust)
+
+
+def thrusts_to_action(thrusts, max_rotor_thrust):
+    """Inverse of :func:`action_to_thrusts` on ``[0, max_rotor_thrust]^2``: ``a = 2 T / T_max - 1``."""
+    return np.asarray(thrusts) * (2.0 / max_rotor_thrust) - 1.0
 
 
 @dataclass(frozen=True)
@@ -232,9 +246,8 @@ class LandingModel:
         return LandingState(x, np.full(batch, float(cfg.site_prior)), q, site, np.zeros(batch, np.int64), h, h.copy())
 
     def rotor_thrusts(self, action: np.ndarray) -> np.ndarray:
-        """Normalised action in ``[-1, 1]^2`` (clipped) to rotor thrusts ``T_i = (a_i + 1)/2 * max_rotor_thrust``."""
-        a = np.minimum(np.maximum(action, -1.0), 1.0)
-        return (a + 1.0) * (0.5 * self.dynamics.max_rotor_thrust)
+        """Normalised action to rotor thrusts (:func:`action_to_thrusts`)."""
+        return action_to_thrusts(action, self.dynamics.max_rotor_thrust)
 
     def control(self, action: np.ndarray) -> np.ndarray:
         """Normalised action to ``(u1, u2)`` = (total thrust, torque)."""
