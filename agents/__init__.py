@@ -10,5 +10,7 @@ register_policy("ergodic-clarity", "agents.ergodic:make_ergodic_clarity")
 # Landing (paper Fig. 4): nominal controller and the clarity HOCBF-QP safety filter on it.
 register_policy("landing-nominal", "agents.cbf:make_nominal")
 register_policy("cbf-qp", "agents.cbf:make_cbf_qp")
+# Perceivability (paper Fig. 3): the HJB-optimal controller from the oracle's value function.
+register_policy("hjb", "agents.hjb:HJBPolicy")
 
 __all__ = ["POLICIES", "Policy", "make_policy", "register_policy"]

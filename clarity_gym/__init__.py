@@ -30,6 +30,10 @@ ENV_SPECS = {
         vector_entry_point="clarity_gym.envs.coverage_vector:ClarityCoverageVectorEnv",
     ),
     "ClarityLanding-v0": dict(entry_point="clarity_gym.envs.landing:ClarityLandingEnv"),
+    "ClarityPerceive-v0": dict(entry_point="clarity_gym.envs.perceive:ClarityPerceiveEnv"),
+    "ClarityPerceiveDubins-v0": dict(
+        entry_point="clarity_gym.envs.perceive:ClarityPerceiveEnv", kwargs={"dynamics": "dubins"}
+    ),
 }
 ENV_IDS = tuple(ENV_SPECS)
 

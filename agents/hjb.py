@@ -1,0 +1,65 @@
+"""The HJB-optimal controller of the paper's Fig. 3 (eq. hjb_u) for ``ClarityPerceive-v0`` and
+``ClarityPerceiveDubins-v0``: ``u = argmax_u dV/dx f(x, u)`` from the perceivability oracle's value.
+
+The value function is solved once for the env's config (:func:`clarity_gym.oracle.solve`, cached on
+disk, so a second policy for the same task loads it in well under a second).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from clarity_gym.envs.perceive import PerceiveConfig
+from clarity_gym.oracle import SolverSettings, ValueFunction, solve
+
+from .base import Policy
+
+__all__ = ["HJBPolicy"]
+
+
+class HJBPolicy(Policy):
+    """Drive with the optimal control of the oracle's value ``V(t, x, q)`` (stateless).
+
+    The observation's ``state``, ``clarity`` and ``time_to_go`` give ``(t, x, q)``; the control is the
+    argmax over the oracle's control set of a one-step lookahead on ``V``
+    (:meth:`~clarity_gym.oracle.ValueFunction.optimal_control`), returned as a normalised action.
+
+    Keyword arguments: ``value_function`` (use this solve instead of solving), ``state_shape`` and
+    ``q_points`` (oracle grid; defaults per vehicle in :data:`clarity_gym.envs.perceive.DEFAULT_ORACLE_GRIDS`),
+    ``settings`` (:class:`~clarity_gym.oracle.SolverSettings`), ``controls_per_axis``, ``cache``,
+    ``cache_dir``, ``progress``.
+    """
+
+    def __init__(
+        self,
+        observation_space,
+        action_space,
+        config=None,
+        *,
+        value_function: ValueFunction | None = None,
+        state_shape=None,
+        q_points: int | None = None,
+        settings: SolverSettings | None = None,
+        controls_per_axis: int = 3,
+        cache: bool = True,
+        cache_dir=None,
+        progress: bool = True,
+    ):
+        super().__init__(observation_space, action_space, config)
+        if not isinstance(config, PerceiveConfig):
+            raise ValueError(f"the hjb policy needs a ClarityPerceive env (a PerceiveConfig), got {config!r}")
+        if value_function is None:
+            problem = config.make_problem(controls_per_axis)
+            grid = config.oracle_grid(state_shape, q_points)
+            value_function = solve(problem, grid, config.horizon, settings, cache=cache, cache_dir=cache_dir, progress=progress)
+        elif abs(value_function.horizon - config.horizon) > 1e-9:
+            raise ValueError(f"value_function horizon {value_function.horizon} != env horizon {config.horizon}")
+        self.value_function = value_function
+        self._u_high = np.asarray(config.make_dynamics().u_high, dtype=np.float64)
+
+    def act(self, observation, state, deterministic: bool = True):
+        x = np.asarray(observation["state"], dtype=np.float64)
+        q = np.asarray(observation["clarity"], dtype=np.float64).reshape(len(x))
+        t = self.config.horizon - np.asarray(observation["time_to_go"], dtype=np.float64).reshape(len(x))
+        u = self.value_function.optimal_control(t, x, q)
+        return np.clip(u / self._u_high, -1.0, 1.0), state

@@ -1,0 +1,28 @@
+"""The perceivability oracle (paper Sec. III): solve eq. HJB for the augmented system ``(x, q)``.
+
+    problem = PerceivabilityProblem(dynamics, sensor, Q)
+    grid = OracleGrid((101, 101), ((-3, 3), (-3, 3)), q_points=51)
+    V = solve(problem, grid, horizon=10.0)           # cached on disk
+    V.value(0.0, x0, q0); V.perceivability_domain(0.7); V.min_perceivable_q0(0.7); V.optimal_control(t, x, q)
+
+Modules, one concern each: :mod:`.problem` (the augmented system), :mod:`.grid` (nodes, interpolation
+stencils, the box constraint), :mod:`.solver` (semi-Lagrangian DP), :mod:`.value` (the solution and its
+queries), :mod:`.cache` (on-disk cache).
+"""
+
+from .cache import default_cache_dir
+from .grid import OracleGrid
+from .problem import PerceivabilityProblem, fingerprint
+from .solver import SolverSettings, solve, solve_params
+from .value import ValueFunction
+
+__all__ = [
+    "OracleGrid",
+    "PerceivabilityProblem",
+    "SolverSettings",
+    "ValueFunction",
+    "default_cache_dir",
+    "fingerprint",
+    "solve",
+    "solve_params",
+]

@@ -1,0 +1,221 @@
+"""Semi-Lagrangian dynamic programming for the perceivability HJB (eq. HJB, HJB_bc).
+
+In time-to-go ``tau = T - t`` the value ``V(tau, x, q)`` (the best clarity reachable at the end,
+eq. HJB's proof) obeys the dynamic-programming step over ``dt``
+
+    V(tau + dt, x, q) = max_u V(tau, X(x, u, dt), q+(x, u, q)),   V(0, x, q) = q   (eq. HJB_bc)
+
+with ``X`` the robot's state after ``dt`` (``dynamics.step``, clamped to the box: a state constraint;
+periodic axes wrap) and ``q+`` the *exact* clarity step (``clarity_step``, no Euler) at the information
+rate ``gamma`` sampled at the midpoint of the characteristic. As ``dt, dx -> 0`` this converges to the
+viscosity solution of eq. HJB; it needs no CFL condition.
+
+Because ``q`` carries no control and ``f`` does not depend on ``q``, the feet ``X`` and their
+interpolation weights are the same for every clarity node: they form one sparse matrix ``A`` of shape
+``(n_u * n_x, n_x)``, built once. A step is then one sparse-dense product ``A @ V`` (``V`` is
+``(n_x, n_q)``), a clamp of the cubic interpolant to the range of its cell's corner values (so ``V``
+never leaves the range of its data: ``0 <= V <= 1``, no overshoot past the sensing-everywhere value),
+a linear interpolation in ``q`` at the precomputed ``q+`` and a max over controls.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..clarity import clarity_step
+from . import cache as _cache
+from .grid import OracleGrid
+from .problem import PerceivabilityProblem
+from .value import ValueFunction
+
+__all__ = ["SolverSettings", "solve", "solve_params"]
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Numerical settings of :func:`solve` (plain data).
+
+    ``dt``: time step (s; the horizon is split into ``ceil(T / dt)`` equal steps). ``interpolation``:
+    ``"cubic"`` (Keys' cubic convolution, clamped to each cell's corner range) or ``"linear"``
+    (multilinear: monotone, first order). ``snapshot_dt``: keep ``V`` every this many seconds of
+    time-to-go (rounded to whole steps; the terminal and initial values are always kept).
+    ``dtype``: ``"float32"`` or ``"float64"``. ``device``: a torch device (``None``: CUDA if available).
+    ``progress``: show a progress bar. ``device`` and ``progress`` do not change the result.
+    """
+
+    dt: float = 0.05
+    interpolation: str = "cubic"
+    snapshot_dt: float = 0.25
+    dtype: str = "float32"
+    device: str | None = None
+    progress: bool = True
+
+    def __post_init__(self):
+        for key in ("dt", "snapshot_dt"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"solver setting {key!r} must be a positive finite number, got {v!r}")
+        if self.interpolation not in ("cubic", "linear"):
+            raise ValueError(f"solver setting 'interpolation' must be 'cubic' or 'linear', got {self.interpolation!r}")
+        if self.dtype not in _DTYPES:
+            raise ValueError(f"solver setting 'dtype' must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+
+    def numerics(self) -> dict:
+        """The settings that affect the result (the cache key's share)."""
+        d = asdict(self)
+        d.pop("device")
+        d.pop("progress")
+        return {k: (repr(float(v)) if isinstance(v, float) else v) for k, v in d.items()}
+
+    def torch_device(self) -> torch.device:
+        if self.device is not None:
+            return torch.device(self.device)
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _check(problem: PerceivabilityProblem, grid: OracleGrid, horizon) -> float:
+    if not isinstance(problem, PerceivabilityProblem):
+        raise ValueError(f"problem must be a PerceivabilityProblem, got {problem!r}")
+    if not isinstance(grid, OracleGrid):
+        raise ValueError(f"grid must be an OracleGrid, got {grid!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not (math.isfinite(horizon) and horizon > 0):
+        raise ValueError(f"horizon must be a positive finite number of seconds, got {horizon!r}")
+    n = problem.dynamics.state_dim
+    if grid.ndim != n:
+        raise ValueError(f"grid has {grid.ndim} state axes but the dynamics have {n} states")
+    missing = sorted(set(problem.dynamics.angle_dims) - set(grid.periodic))
+    if missing:
+        raise ValueError(f"state axes {missing} are angles of the dynamics; make them periodic in the grid")
+    return float(horizon)
+
+
+def solve_params(problem: PerceivabilityProblem, grid: OracleGrid, horizon: float, settings: SolverSettings) -> dict:
+    """Everything that determines a solve's result: the cache key."""
+    return {
+        "problem": problem.fingerprint(),
+        "grid": grid.describe(),
+        "horizon": repr(float(horizon)),
+        "settings": settings.numerics(),
+    }
+
+
+def _characteristics(problem, grid, dt, order, dtype, device):
+    """The sparse foot-interpolation matrix ``A``, the limiter cells and the ``q+`` stencils."""
+    X = grid.nodes(torch.float64, device)  # (n_x, n)
+    U = torch.as_tensor(problem.control_set(), dtype=torch.float64, device=device)  # (n_u, m)
+    n_u, n_x, n_q = len(U), len(X), grid.q_points
+    qn = torch.linspace(0.0, 1.0, n_q, dtype=torch.float64, device=device)
+    rows, cols, vals, cells, qi, qa = [], [], [], [], [], []
+    for k in range(n_u):
+        u = U[k].expand(n_x, -1)
+        foot = grid.project(problem.dynamics.step(X.clone(), u, dt))
+        mid = grid.project(problem.dynamics.step(X.clone(), u, 0.5 * dt))
+        idx, w = grid.stencil(foot, order)
+        rows.append((torch.arange(n_x, device=device) + k * n_x)[:, None].expand_as(idx).reshape(-1))
+        cols.append(idx.reshape(-1))
+        vals.append(w.reshape(-1))
+        cells.append(grid.cell(foot))
+        gamma = problem.information_rate(mid)  # (n_x,)
+        q_next = clarity_step(qn[None, :], gamma[:, None], float(problem.Q), dt)  # (n_x, n_q), exact
+        i0, a = grid.q_stencil(q_next)
+        qi.append(i0)
+        qa.append(a)
+    A = torch.sparse_coo_tensor(
+        torch.stack([torch.cat(rows), torch.cat(cols)]), torch.cat(vals).to(dtype), (n_u * n_x, n_x),
+        check_invariants=False,
+    ).coalesce()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        A = A.to_sparse_csr()
+    qi = torch.stack(qi)  # (n_u, n_x, n_q)
+    return A, torch.cat(cells), qi, qi + 1, torch.stack(qa).to(dtype), n_u
+
+
+def solve(
+    problem: PerceivabilityProblem,
+    grid: OracleGrid,
+    horizon: float,
+    settings: SolverSettings | None = None,
+    *,
+    cache: bool = True,
+    cache_dir=None,
+    progress: bool | None = None,
+) -> ValueFunction:
+    """Solve eq. HJB with ``V(T, x, q) = q`` over ``horizon`` seconds; returns the :class:`ValueFunction`.
+
+    With ``cache`` (default) a solve with identical parameters (problem, grid, horizon, numerical
+    settings) is loaded from ``cache_dir`` (see :mod:`clarity_gym.oracle.cache`) instead of recomputed,
+    and a new solve is stored there. Ctrl-C interrupts cleanly (nothing is written).
+    """
+    settings = settings or SolverSettings()
+    horizon = _check(problem, grid, horizon)
+    if not isinstance(settings, SolverSettings):
+        raise ValueError(f"settings must be SolverSettings, got {settings!r}")
+    params = solve_params(problem, grid, horizon, settings) if cache else None
+    if cache:
+        payload = _cache.load_cached(params, cache_dir)
+        if payload is not None:
+            vf = ValueFunction.from_payload(payload, problem, grid)
+            vf.info["cached"] = True
+            return vf
+
+    device, dtype = settings.torch_device(), _DTYPES[settings.dtype]
+    n_steps = max(1, math.ceil(horizon / settings.dt - 1e-9))
+    dt = horizon / n_steps
+    every = max(1, int(round(settings.snapshot_dt / dt)))
+    t0 = time.perf_counter()
+    cubic = settings.interpolation == "cubic"
+    A, cells, qi, qi1, qa, n_u = _characteristics(problem, grid, dt, settings.interpolation, dtype, device)
+    corners = [c.to(device) for c in grid.cell_corners()] if cubic else None
+    t_pre = time.perf_counter() - t0
+    n_x, n_q = grid.n_states, grid.q_points
+
+    V = torch.linspace(0.0, 1.0, n_q, dtype=dtype, device=device).expand(n_x, n_q).contiguous()  # eq. HJB_bc
+    taus, snaps, best = [0.0], [V.cpu().clone()], [torch.zeros(n_x, n_q, dtype=torch.uint8)]
+    show = settings.progress if progress is None else progress
+    for k in tqdm(range(1, n_steps + 1), desc="HJB solve", unit="step", disable=not show, leave=False):
+        G = A @ V  # V at every control's foot, for every clarity node: (n_u * n_x, n_q)
+        if cubic:
+            lo = hi = V[corners[0]]
+            for c in corners[1:]:
+                vc = V[c]
+                lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
+            G = torch.maximum(torch.minimum(G, hi.index_select(0, cells)), lo.index_select(0, cells))
+        G = G.view(n_u, n_x, n_q)
+        Vu = torch.lerp(G.gather(2, qi), G.gather(2, qi1), qa)  # linear in q at the exact q+
+        V, arg = Vu.max(0)
+        if k % every == 0 or k == n_steps:
+            taus.append(k * dt)
+            snaps.append(V.cpu().clone())
+            best.append(arg.to(torch.uint8 if n_u <= 256 else torch.int16).cpu())
+    solve_time = time.perf_counter() - t0
+    vf = ValueFunction(
+        problem,
+        grid,
+        horizon,
+        dt,
+        torch.tensor(taus, dtype=torch.float64),
+        torch.stack(snaps),
+        torch.stack(best),
+        info={
+            "solve_time": solve_time,
+            "precompute_time": t_pre,
+            "n_steps": n_steps,
+            "n_controls": n_u,
+            "interpolation": settings.interpolation,
+            "device": str(device),
+            "cached": False,
+        },
+    )
+    if cache:
+        _cache.store(params, vf.to_payload(), cache_dir)
+    return vf

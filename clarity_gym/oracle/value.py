@@ -1,0 +1,164 @@
+"""The oracle's output: value snapshots ``V(t, x, q)``, the perceivability domain, the minimum
+perceivable initial clarity, and the optimal control (eq. hjb_u), all first-class."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..clarity import clarity_step
+from .grid import OracleGrid
+
+__all__ = ["ValueFunction"]
+
+
+def _as_tensor(a):
+    if isinstance(a, torch.Tensor):
+        return a.detach().to("cpu", torch.float64)
+    return torch.as_tensor(np.asarray(a, dtype=np.float64))
+
+
+class ValueFunction:
+    """``V(t, x, q)``: the largest clarity reachable at ``T`` from clarity ``q`` at state ``x`` at time ``t``.
+
+    ``values[k]`` is ``V`` at time-to-go ``times_to_go[k]`` (ascending from 0, where ``V = q``, to
+    ``horizon``), shaped ``(n_x, n_q)`` over the grid's state and clarity nodes; ``best_controls[k]`` is
+    the index into ``problem.control_set()`` that attained the max in the step that produced it.
+    Queries interpolate linearly in time, state and clarity (never extrapolating: states are clamped to
+    the box, headings wrap).
+    """
+
+    def __init__(self, problem, grid: OracleGrid, horizon: float, dt: float, times_to_go, values, best_controls, info=None):
+        self.problem = problem
+        self.grid = grid
+        self.horizon = float(horizon)
+        self.dt = float(dt)
+        self.times_to_go = torch.as_tensor(times_to_go, dtype=torch.float64)
+        self.values = values
+        self.best_controls = best_controls
+        self.info = dict(info or {})
+        self._controls = torch.as_tensor(problem.control_set(), dtype=torch.float64)
+
+    # -- persistence ----------------------------------------------------------------------------
+    def to_payload(self) -> dict:
+        info = {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, bool))}
+        return {
+            "horizon": self.horizon,
+            "dt": self.dt,
+            "times_to_go": self.times_to_go,
+            "values": self.values,
+            "best_controls": self.best_controls,
+            "info": info,
+        }
+
+    @classmethod
+    def from_payload(cls, payload: dict, problem, grid: OracleGrid) -> "ValueFunction":
+        return cls(problem, grid, payload["horizon"], payload["dt"], payload["times_to_go"], payload["values"],
+                   payload["best_controls"], payload.get("info"))
+
+    # -- snapshots --------------------------------------------------------------------------------
+    def snapshot(self, t: float = 0.0) -> np.ndarray:
+        """``V(t)`` on the grid nodes, ``(*state_shape, n_q)`` (linear in time between snapshots)."""
+        k, b = self._time_index(torch.tensor([float(t)], dtype=torch.float64))
+        k, b = int(k[0]), float(b[0])
+        v = (1.0 - b) * self.values[k].double() + b * self.values[k + 1].double()
+        return v.reshape(self.grid.shape).numpy()
+
+    def _time_index(self, t: torch.Tensor):
+        tau = (self.horizon - t).clamp(0.0, self.horizon)
+        taus = self.times_to_go
+        k = (torch.searchsorted(taus, tau, right=True) - 1).clamp(0, len(taus) - 2)
+        b = ((tau - taus[k]) / (taus[k + 1] - taus[k])).clamp(0.0, 1.0)
+        return k, b
+
+    # -- queries ----------------------------------------------------------------------------------
+    def value(self, t, x, q):
+        """``V(t, x, q)`` for states ``x (..., n)``, clarities ``q (...)`` and times ``t`` (scalar or ``(...)``).
+
+        Returns the type of ``x`` (numpy array or torch tensor).
+        """
+        is_torch = isinstance(x, torch.Tensor)
+        xt, qt = _as_tensor(x), _as_tensor(q)
+        batch = torch.broadcast_shapes(xt.shape[:-1], qt.shape)
+        tt = _as_tensor(t).expand(batch).reshape(-1)
+        xt = xt.expand(*batch, xt.shape[-1]).reshape(-1, xt.shape[-1])
+        qt = qt.expand(batch).reshape(-1)
+        g = self.grid
+        idx, w = g.stencil(g.project(xt), "linear")  # (P, 2^n)
+        qi, qa = g.q_stencil(qt)
+        k, b = self._time_index(tt)
+        flat = self.values.reshape(-1, g.q_points)
+
+        def at(kk):
+            rows = kk[:, None] * g.n_states + idx
+            lo = flat[rows, qi[:, None]].double()
+            hi = flat[rows, qi[:, None] + 1].double()
+            return (w * torch.lerp(lo, hi, qa[:, None])).sum(-1)
+
+        v = ((1.0 - b) * at(k) + b * at(k + 1)).reshape(batch)
+        return v if is_torch else v.numpy()
+
+    def perceivability_domain(self, q_star: float, t: float = 0.0) -> np.ndarray:
+        """``D(q*, T - t) = {(x, q): V(t, x, q) >= q*}`` on the grid nodes, bool ``(*state_shape, n_q)``."""
+        _check_q_star(q_star)
+        return self.snapshot(t) >= q_star
+
+    def min_perceivable_q0(self, q_star: float, t: float = 0.0) -> np.ndarray:
+        """Smallest initial clarity from which ``q*`` is perceivable, per state node ``(*state_shape)``.
+
+        ``V`` is non-decreasing in ``q``, so this is where ``V(t, x, .)`` crosses ``q*`` (linear between
+        clarity nodes); 0 where even ``q = 0`` suffices, NaN where not even ``q = 1`` does.
+        """
+        _check_q_star(q_star)
+        V = self.snapshot(t).reshape(self.grid.n_states, -1)
+        ok = V >= q_star
+        first = np.argmax(ok, axis=1)
+        out = np.full(len(V), np.nan)
+        rows = np.flatnonzero(ok.any(1))
+        j = first[rows]
+        out[rows[j == 0]] = 0.0
+        r, j = rows[j > 0], j[j > 0]
+        v0, v1 = V[r, j - 1], V[r, j]
+        frac = np.clip((q_star - v0) / np.maximum(v1 - v0, 1e-300), 0.0, 1.0)
+        out[r] = (j - 1 + frac) * self.grid.q_spacing
+        return out.reshape(self.grid.state_shape)
+
+    def optimal_control(self, t, x, q, step: float | None = None):
+        """The optimal control of eq. hjb_u, ``argmax_u dV/dx f(x, u)``, by a one-step lookahead.
+
+        For each control ``u`` of the problem's set the robot and its clarity are advanced by ``step``
+        (default: the solver's ``dt``) with the same dynamics and exact clarity step the solver used;
+        the control with the largest ``V(t + step, x+, q+)`` wins. ``x (B, n)`` or ``(n,)``, ``q (B,)``
+        or scalar, ``t`` scalar or ``(B,)``; returns controls ``(B, m)`` (or ``(m,)``) as numpy.
+        """
+        xt, qt = _as_tensor(x), _as_tensor(q)
+        single = xt.ndim == 1
+        xt = xt.reshape(-1, xt.shape[-1])
+        B = len(xt)
+        qt = qt.expand(B) if qt.ndim == 0 else qt.reshape(B)
+        tt = _as_tensor(t).expand(B) if _as_tensor(t).ndim == 0 else _as_tensor(t).reshape(B)
+        h = torch.full((B,), self.dt if step is None else float(step), dtype=torch.float64)
+        left = (self.horizon - tt).clamp(min=0.0)
+        h = torch.where(left > 0, torch.minimum(h, left), h)
+        U = self._controls
+        n_u = len(U)
+        X = xt[None].expand(n_u, B, -1).reshape(-1, xt.shape[-1])
+        Uu = U[:, None].expand(n_u, B, -1).reshape(-1, U.shape[-1])
+        hh = h.repeat(n_u)[:, None]
+        dyn = self.problem.dynamics
+        foot = self.grid.project(dyn.step(X.clone(), Uu, hh))
+        mid = self.grid.project(dyn.step(X.clone(), Uu, 0.5 * hh))
+        gamma = self.problem.information_rate(mid)
+        q_next = clarity_step(qt.repeat(n_u), gamma, float(self.problem.Q), hh[:, 0])
+        v = self.value((tt + h).repeat(n_u), foot, q_next).reshape(n_u, B)
+        u = U[v.argmax(0)].numpy()
+        return u[0] if single else u
+
+    def __repr__(self) -> str:
+        return (f"ValueFunction(grid={self.grid.shape}, horizon={self.horizon}, dt={self.dt:.4g}, "
+                f"snapshots={len(self.times_to_go)})")
+
+
+def _check_q_star(q_star):
+    if isinstance(q_star, bool) or not isinstance(q_star, (int, float, np.floating)) or not (0.0 <= float(q_star) <= 1.0):
+        raise ValueError(f"q_star must be a number in [0, 1], got {q_star!r}")
