@@ -275,3 +275,16 @@ def test_action_thrust_maps_are_inverse_and_span_the_rotor_range():
     a = np.random.default_rng(0).uniform(-1, 1, (50, 2))
     np.testing.assert_allclose(thrusts_to_action(action_to_thrusts(a, T_max), T_max), a, atol=1e-12)
     np.testing.assert_allclose(action_to_thrusts(np.array([[-1, 1], [-3, 3]]), T_max), [[0, T_max], [0, T_max]])
+
+
+@pytest.mark.parametrize(
+    "index, value, crashed",
+    [(0, 10.5, True), (0, -10.5, True), (0, 9.9, False), (1, 15.5, True), (2, 1.6, True), (2, -1.5, False),
+     (3, 20.5, True), (4, -20.5, True), (5, 51.0, True), (5, -49.0, False)],
+)
+def test_each_bound_is_enforced(index, value, crashed):
+    model = LandingModel(LandingConfig())
+    st = model.reset(np.random.default_rng(0), 1)
+    st.x[0, index] = value
+    m = model.metrics(st)
+    assert bool(m["crashed"][0]) is crashed and not m["landed"][0]

@@ -216,6 +216,10 @@ class LandingModel:
         self.state_low = np.array([-c.x_limit, 0.0, -math.pi, -c.max_speed, -c.max_speed, -c.max_pitch_rate])
         self._obs_low = self.state_low.astype(np.float32)
         self._obs_high = self.state_high.astype(np.float32)
+        # out of bounds: |x1| > x_limit, x2 > ceiling, |x3| > max_pitch, a speed over max_speed, |dx3| > max_pitch_rate
+        self._oob_high = np.array([c.x_limit, c.ceiling, c.max_pitch, c.max_speed, c.max_speed, c.max_pitch_rate])
+        self._oob_low = -self._oob_high
+        self._oob_low[1] = -math.inf
 
     # -- spaces ---------------------------------------------------------------------------------
     def action_space(self) -> spaces.Box:
@@ -299,13 +303,7 @@ class LandingModel:
         cfg = self.config
         x = state.x
         landed = x[:, 1] <= cfg.landing_altitude
-        out = (
-            (np.abs(x[:, 0]) > cfg.x_limit)
-            | (x[:, 1] > cfg.ceiling)
-            | (np.abs(x[:, 3:5]) > cfg.max_speed).any(1)
-            | (np.abs(x[:, 2]) > cfg.max_pitch)
-            | (np.abs(x[:, 5]) > cfg.max_pitch_rate)
-        )
+        out = ((x < self._oob_low) | (x > self._oob_high)).any(1)
         return {
             "h": state.h,
             "min_h": state.min_h,
