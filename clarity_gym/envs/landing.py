@@ -64,9 +64,9 @@ def thrusts_to_action(thrusts, max_rotor_thrust):
 class LandingConfig:
     """Every parameter of the landing task. Defaults: the Fig. 4 setup (SPEC section 3).
 
-    The paper prints no vehicle or sensor values; the vehicle is the standard planar quadrotor of its
-    reference, and the sensor values are chosen so that the constraint can be met all the way to the
-    landing altitude (``q_inf`` there, 0.996, exceeds ``4 / (4 + landing_altitude^2)`` = 0.990).
+    The paper prints no vehicle or sensor values (it cites a standard planar quadrotor); the vehicle
+    values are this project's defaults for a small quadrotor, and the sensor values are chosen so that
+    the constraint can be met all the way to the landing altitude (``q_inf`` there, 0.996, exceeds ``4 / (4 + landing_altitude^2)`` = 0.990).
     """
 
     # vehicle (PlanarQuadrotor)
