@@ -161,10 +161,13 @@ class ErgodicPolicy(Policy):
         self.basis = CosineBasis(self.setup.grid, modes, s)
         b = self.basis
         self._lam_h = b.weights / b.h  # Lambda_k / h_k
-        self._wx, self._wy = b.wx, b.wy
+        self._dt_h = self.setup.dt / b.h
+        self._w2 = np.zeros((2, max(b.modes)))  # wave numbers per axis, zero-padded to a common length
+        self._w2[0, : b.modes[0]], self._w2[1, : b.modes[1]] = b.wx, b.wy
         self._low, self._high = self.setup.grid.low, self.setup.grid.high
+        # b @ _u_rot = u_max * (b rotated by +twist), as one matrix product
         c, sn = math.cos(twist), math.sin(twist)
-        self._rot = np.array([[c, sn], [-sn, c]]) if twist else None  # u @ rot: u rotated by +twist
+        self._u_rot_m = self.setup.max_speed * np.array([[c, sn], [-sn, c]])
 
     # -- target ---------------------------------------------------------------------------------
     def target_density(self, q, q_target):
@@ -215,28 +218,30 @@ class ErgodicPolicy(Policy):
         Adds ``f_k(x) dt`` to the time integrals (the env senses at ``x`` for the coming step) and returns
         ``-u_max B / |B|`` with the wall rule applied.
         """
-        dt, umax = self.setup.dt, self.setup.max_speed
-        p = pos - self._low
-        ax = p[:, 0:1] * self._wx
-        ay = p[:, 1:2] * self._wy
-        cx, sx, cy, sy = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay)
+        dt = self.setup.dt
+        K1, K2 = self.basis.modes
+        ang = (pos - self._low)[:, :, None] * self._w2  # (B, 2, K): k_i (x_i - lo_i)
+        c, sn = np.cos(ang), np.sin(ang)
+        cx, cy = c[:, 0, :K1], c[:, 1, :K2]
         C = st["C"]
-        C += (dt / self.basis.h) * (cx[:, :, None] * cy[:, None, :])
+        C += self._dt_h * (cx[:, :, None] * cy[:, None, :])
         t = st["t"]
         t += dt
         st["since"] += dt
         W = self._lam_h * (C - t[:, None, None] * st["mu"])  # Lambda_k S_k / h_k
-        Wy = np.matmul(W, cy[:, :, None])[:, :, 0]  # (B, K1)
-        Wsy = np.matmul(W, (sy * self._wy)[:, :, None])[:, :, 0]
-        b = np.stack([-(Wy * sx * self._wx).sum(1), -(Wsy * cx).sum(1)], 1)  # B = sum Lambda S grad f
+        # grad f_k = -(k_1 sin cos, k_2 cos sin) / h_k; B = sum_k Lambda_k S_k grad f_k
+        dsn = sn * self._w2  # k_i sin(k_i x_i)
+        M = np.matmul(W, np.stack([cy, dsn[:, 1, :K2]], 2))  # (B, K1, 2)
+        b = (M * np.stack([dsn[:, 0, :K1], cx], 2)).sum(1)  # = -B
         nb = np.sqrt((b * b).sum(1, keepdims=True))
-        u = np.where(nb > 1e-12, -umax * b / np.where(nb > 1e-12, nb, 1.0), st["last"])
-        if self._rot is not None:
-            u = u @ self._rot
+        u = (b / np.maximum(nb, 1e-300)) @ self._u_rot_m  # u_max (-B / |B|), turned by the twist
+        stall = nb[:, 0] <= 1e-12
+        if stall.any():  # B vanishes: keep the previous velocity
+            u[stall] = st["last"][stall]
         if self.wall == "reflect":
             y = pos + u * dt
-            y = np.where(y < self._low, 2 * self._low - y, y)
-            y = np.where(y > self._high, 2 * self._high - y, y)
+            y = self._low + np.abs(y - self._low)  # mirror at the low walls ...
+            y = self._high - np.abs(self._high - y)  # ... and at the high walls
             u = (y - pos) / dt
         st["last"] = u
         return u

@@ -18,14 +18,16 @@ import clarity_gym  # noqa: F401
 from agents import make_policy
 
 
-def best_of(fn, repeat: int, rounds: int = 5) -> float:
-    """Best mean seconds per call over ``rounds`` rounds of ``repeat`` calls (robust to machine load)."""
+def best_of(fn, repeat: int, rounds: int = 25) -> float:
+    """Best mean seconds per call over ``rounds`` short rounds of ``repeat / rounds`` calls: on a shared,
+    loaded machine the least-disturbed round is the closest to the code's own cost."""
+    n = max(1, repeat // rounds)
     best = float("inf")
     for _ in range(rounds):
         t0 = time.perf_counter()
-        for _ in range(repeat):
+        for _ in range(n):
             fn()
-        best = min(best, (time.perf_counter() - t0) / repeat)
+        best = min(best, (time.perf_counter() - t0) / n)
     return best
 
 
@@ -37,12 +39,13 @@ def main(argv=None) -> int:
 
     env = gym.make("ClarityCoverage-v0")
     obs, _ = env.reset(seed=0)
+    seconds = {}
     for spec in ("ergodic-uniform", "ergodic-clarity"):
         pol = make_policy(f"{spec}:modes={args.modes}", env)
         pol.predict(obs)  # builds the target from the prior
         st = {k: v.copy() for k, v in pol._state.items()}
         pos = np.asarray(obs["state"], dtype=np.float64)[None, :2]
-        step = best_of(lambda: pol.smc_step(pos, st), args.repeat)
+        step = seconds[spec] = best_of(lambda: pol.smc_step(pos, st), args.repeat)  # noqa: B023
         pred = best_of(lambda: pol.predict(obs), args.repeat // 4)
         B = 64
         st64 = pol.initial_state(B)
@@ -56,8 +59,8 @@ def main(argv=None) -> int:
             f"predict {pred * 1e6:6.1f} us  batch of {B}: {step64 * 1e6 / B:5.2f} us/robot"
         )
     env.close()
-    return 0
+    return seconds
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    main()

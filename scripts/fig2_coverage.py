@@ -134,8 +134,9 @@ def main(argv=None) -> int:
     header = "controller".ljust(22) + "".join(f"t={ts:g}s".rjust(10) for ts in REPORT_TIMES)
     print("mean(q - q_T), paper Fig. 2(d)")
     print(header + "   first>=0   max (at t)      |e|<=0.03 for")
+    facts = {}
     for spec, r in results.items():
-        f = curve_facts(r["t"], r["mean_error"])
+        f = facts[spec] = curve_facts(r["t"], r["mean_error"])
         span = f"{f['time_in_band']:.1f} s in [{f['band_span'][0]:.1f}, {f['band_span'][1]:.1f}]" if f["band_span"] else "never"
         print(
             LABELS.get(spec, spec).ljust(22)
@@ -150,8 +151,11 @@ def main(argv=None) -> int:
         for i, t in enumerate(next(iter(results.values()))["t"]):
             w.writerow([f"{t:.2f}", *(f"{r['mean_error'][i]:.6f}" for r in results.values())])
     print(f"wrote {png}\nwrote {args.out / 'fig2_mean_error.csv'}")
-    return 130 if len(results) < len(specs) else 0
+    if len(results) < len(specs):
+        return 130
+    return facts
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    out = main()
+    raise SystemExit(out if isinstance(out, int) else 0)

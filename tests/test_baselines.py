@@ -260,3 +260,32 @@ def test_options_are_validated():
         make_policy("greedy:cap=2", env)
     with pytest.raises(ValueError, match="coverage env config"):
         ErgodicPolicy(env.observation_space, env.action_space, None)
+
+
+# ------------------------------------------------------------------------------------- the scripts
+def _script(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_fig2_reproduces_the_papers_ordering(tmp_path, capsys):
+    """Paper Fig. 2(d): C near 0 over t = 20-35 s, B overshoots above 0, greedy lags behind both."""
+    facts = _script("fig2_coverage").main(["--out", str(tmp_path)])
+    A, B, C = facts["greedy"], facts["ergodic-uniform"], facts["ergodic-clarity"]
+    assert (tmp_path / "fig2_coverage.png").stat().st_size > 20_000
+    assert abs(C["at"][25.0]) < 0.05 and C["band_span"][0] < 30 < C["band_span"][1]
+    assert B["max"] > 0.15 and B["max"] > 2 * C["max"]
+    assert A["max"] < -0.1 and all(A["at"][t] < min(B["at"][t], C["at"][t]) for t in (10.0, 25.0, 50.0))
+    assert "t=50s" in capsys.readouterr().out
+
+
+def test_smc_benchmark_runs(capsys):
+    seconds = _script("bench_smc").main(["--repeat", "50"])
+    assert set(seconds) == {"ergodic-uniform", "ergodic-clarity"} and all(s > 0 for s in seconds.values())
+    assert "smc_step" in capsys.readouterr().out
