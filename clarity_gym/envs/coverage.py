@@ -220,8 +220,12 @@ class CoverageModel:
         for i, cfg in enumerate(configs):
             groups.setdefault(id(cfg), (cfg, []))[1].append(i)
         x = np.zeros((B, self.dynamics.state_dim))
-        q = np.empty((B, *self.grid.shape), self._np_dtype)
-        q_target = np.empty((B, *self.grid.shape), self._np_dtype)
+        shape = (B, *self.grid.shape)
+        if self.device is None:
+            q, q_target = np.empty(shape, self._np_dtype), np.empty(shape, self._np_dtype)
+        else:  # built on the device: only random targets cross from the host
+            q = self.xp.empty(shape, dtype=self.dtype, device=self.device)
+            q_target = self.xp.empty(shape, dtype=self.dtype, device=self.device)
         for cfg, rows in groups.values():
             if cfg is not self.config and _differs_outside_reset_keys(cfg, self.config):
                 raise ValueError(f"reset_many configs may differ only in {sorted(RESET_KEYS)}")
@@ -233,16 +237,21 @@ class CoverageModel:
             if cfg.dynamics == "dubins":
                 x[rows, 2] = cfg.heading
             if isinstance(cfg.target, str) and cfg.target not in _RNG_FREE_TARGETS:
-                for i in rows:
-                    q_target[i] = make_target(cfg.target, self.grid, rngs[i], **cfg.target_kwargs)
+                target = np.stack([make_target(cfg.target, self.grid, rngs[i], **cfg.target_kwargs) for i in rows])
             else:
-                q_target[rows] = make_target(cfg.target, self.grid, None, **cfg.target_kwargs)
-            q[rows] = float(cfg.q0)
+                target = make_target(cfg.target, self.grid, None, **cfg.target_kwargs)
+            at = np.asarray(rows) if self.device is None else self.xp.as_tensor(rows, device=self.device)
+            q_target[at] = target if self.device is None else self.xp.as_tensor(target, dtype=self.dtype, device=self.device)
+            q[at] = float(cfg.q0)
+        steps = np.zeros(B, dtype=np.int64)
+        if self.device is not None:
+            x = self.xp.as_tensor(x, device=self.device)
+            steps = self.xp.as_tensor(steps, device=self.device)
         deficit = _mean_deficit(q, q_target)
-        return self._on_backend(CoverageState(x, q, q_target, np.zeros(B, dtype=np.int64), deficit))
+        return CoverageState(x, q, q_target, steps, deficit if self.device is None else deficit.double())
 
     def _on_backend(self, state: CoverageState) -> CoverageState:
-        """A numpy state (from reset) moved to this model's backend and map dtype."""
+        """A float64 numpy state (from :meth:`reset`) moved to this model's backend and map dtype."""
         if self.device is None:
             if state.q.dtype == self.dtype and state.q_target.dtype == self.dtype:
                 return state

@@ -325,7 +325,10 @@ class ClarityCoverageVectorEnv(VectorEnv):
     def _gather(self, idx) -> CoverageState:
         """The state of envs ``idx`` as one batch (copies)."""
         C = self.chunk_size
-        parts = [self._chunks[i // C].index(slice(i % C, i % C + 1)) for i in idx]
+        chunk_of = idx // C
+        parts = [self._chunks[c].index(self._index(idx[chunk_of == c] - c * C)) for c in np.unique(chunk_of)]
+        if len(parts) == 1:
+            return parts[0]
         cat = self.model.xp.cat if self._torch else np.concatenate
         return CoverageState(*(cat([getattr(p, f) for p in parts]) for f in _STATE_FIELDS))
 
