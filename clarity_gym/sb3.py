@@ -123,7 +123,9 @@ class SB3VecEnv(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
     def get_images(self):
-        raise NotImplementedError("SB3VecEnv does not render")
+        """One frame per env (the vector env needs ``render_mode="rgb_array"``)."""
+        frames = self.venv.render()
+        return [None] * self.num_envs if frames is None else list(frames)
 
     # -- helpers --------------------------------------------------------------------------------
     @staticmethod

@@ -218,6 +218,49 @@ def test_reset_many_rows_equal_reset_with_each_generator():
             np.testing.assert_array_equal(getattr(many, f)[row], getattr(one, f)[0])
 
 
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+def test_rgb_array_frames_equal_the_single_envs_frames(mode):
+    """Frames (map, robot, trail) equal SyncVectorEnv's, across autoresets (5-step episodes, 3-step trail)."""
+    kw = dict(horizon=0.5, start="random", trail_length=3)
+    vec = gym.make_vec(ID, num_envs=3, render_mode="rgb_array", dtype="float64", autoreset_mode=mode, **kw)
+    ref = gym.make_vec(ID, num_envs=3, render_mode="rgb_array", vectorization_mode="sync",
+                       vector_kwargs={"autoreset_mode": mode}, **kw)
+    vec.reset(seed=0)
+    ref.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for t in range(12):
+        a = rng.uniform(-1, 1, (3, 2))
+        vec.step(a)
+        ref.step(a)
+        frames = vec.render()
+        assert len(frames) == 3 and frames[0].shape == (400, 400, 3) and frames[0].dtype == np.uint8
+        for i, (x, y) in enumerate(zip(frames, ref.render())):
+            np.testing.assert_array_equal(x, y, err_msg=f"step {t} env {i}")
+    vec.close()
+    with pytest.raises(ValueError, match="render_mode"):
+        ClarityCoverageVectorEnv(2, render_mode="human")
+
+
+def test_gymnasium_vector_wrappers_see_whole_episodes():
+    """RecordEpisodeStatistics (next-step autoreset) counts 6-step episodes and their returns."""
+    vec = gym.wrappers.vector.RecordEpisodeStatistics(gym.make_vec(ID, num_envs=2, horizon=0.6, dtype="float64"))
+    vec.reset(seed=0)
+    returns = []
+    for _ in range(13):
+        *_, info = vec.step(np.full((2, 2), 0.5))
+        if "episode" in info:
+            assert info["episode"]["l"][info["_episode"]].tolist() == [6, 6]
+            returns.append(info["episode"]["r"][info["_episode"]])
+    assert len(returns) == 2  # episodes end at steps 6 and 13 (one step each for the reset)
+    # the return is the drop of the mean deficit over the episode, D_0 - D_T (telescoping rewards)
+    d0 = gym.make(ID).reset(seed=0)[1]["mean_deficit"]
+    env = gym.make(ID, horizon=0.6)
+    env.reset(seed=0)
+    for _ in range(6):
+        *_, info = env.step(np.array([0.5, 0.5]))
+    np.testing.assert_allclose(returns[0], d0 - info["mean_deficit"], rtol=1e-6)
+
+
 torch = pytest.importorskip("torch")
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -290,12 +333,17 @@ def test_sb3_ppo_trains_on_the_adapter():
 
     with pytest.raises(ValueError, match="SAME_STEP"):
         SB3VecEnv(ClarityCoverageVectorEnv(2))
-    venv = make_sb3_vec_env(ID, num_envs=4, horizon=3.0)
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    venv = VecMonitor(make_sb3_vec_env(ID, num_envs=4, horizon=3.0))
     venv.seed(0)
     model = PPO("MultiInputPolicy", venv, n_steps=64, batch_size=128, n_epochs=2, seed=0, device="cpu")
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(total_timesteps=512)  # 2 rollouts of 4 x 64 steps; 30-step episodes end inside them
     assert model.num_timesteps == 512
     assert any(not torch.equal(b, p) for b, p in zip(before, model.policy.parameters()))
+    # SB3 saw whole 30-step episodes: 4 envs x floor(128 / 30) episodes, returns D_0 - D_T in (0, D_0]
+    assert len(model.ep_info_buffer) == 4 * 4
+    assert all(ep["l"] == 30 and 0.0 < ep["r"] <= 0.4 + 1e-6 for ep in model.ep_info_buffer)
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (4, 2) and np.all(np.abs(action) <= 1)

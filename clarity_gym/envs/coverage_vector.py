@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -61,7 +62,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
     only the marked envs.
     """
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
     env_id = ClarityCoverageEnv.env_id
 
     def __init__(
@@ -80,8 +81,8 @@ class ClarityCoverageVectorEnv(VectorEnv):
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if render_mode is not None:
-            raise ValueError(f"{type(self).__name__} does not render (render_mode must be None, got {render_mode!r})")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         try:
             mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AutoresetMode(autoreset_mode)
         except ValueError:
@@ -102,7 +103,8 @@ class ClarityCoverageVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
-        self.render_mode = None
+        self.render_mode = render_mode
+        self._viewer = None
         self.max_episode_steps = max_episode_steps
         self._env_overrides = self._check_env_configs(env_configs)
         self.model = CoverageModel(self.config, device=device, dtype=dtype)
@@ -125,6 +127,10 @@ class ClarityCoverageVectorEnv(VectorEnv):
         self._seeds: list[int | None] = [None] * self.num_envs
         self._chunks: list[CoverageState] | None = None
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        if render_mode is not None:  # ring buffer of the last trail_length + 1 positions of every env
+            self._trail = np.zeros((self.config.trail_length + 1, self.num_envs, 2))
+            self._trail_at = 0
+            self._trail_count = np.zeros(self.num_envs, dtype=np.int64)
 
     # -- configuration --------------------------------------------------------------------------
     def _check_env_configs(self, env_configs):
@@ -217,6 +223,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
             idx = np.flatnonzero(mask)
             self._reset_envs(idx)
         self._autoreset[idx] = False
+        self._record_trail(idx)
         metrics = self._metrics()
         zeros = self._zeros(self.num_envs)
         return self._observe(), self._infos(metrics, zeros, mask)
@@ -252,6 +259,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
             obs = self._observe()
             done = self._to_numpy(terminated | truncated)
             self._autoreset = done
+            self._record_trail(restart)
             infos = self._infos(metrics, rewards, None)
         else:  # SAME_STEP
             obs = self._observe()
@@ -276,12 +284,48 @@ class ClarityCoverageVectorEnv(VectorEnv):
                 infos.update(self._infos(metrics, info_rewards, None))
             else:
                 infos = self._infos(metrics, rewards, None)
+            self._record_trail(idx)
         return obs, rewards, terminated, truncated, infos
+
+    def render(self):
+        """``rgb_array``: a tuple of ``num_envs`` frames ``(render_size, render_size, 3)``, as the single
+        env draws them (clarity heat-map, target outlines, robot, footprint, trail)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to make_vec")
+            return None
+        if self._chunks is None:
+            raise RuntimeError("call reset() before render()")
+        from .rendering import CoverageViewer
+
+        if self._viewer is None:
+            self._viewer = CoverageViewer(self.config.render_size, "rgb_array", self.metadata["render_fps"])
+        state = self._gather(np.arange(self.num_envs))
+        x, q, qt = (self._to_numpy(getattr(state, f)) for f in ("x", "q", "q_target"))
+        L = len(self._trail)
+        frames = []
+        for i in range(self.num_envs):
+            k = int(self._trail_count[i])
+            trail = self._trail[(self._trail_at - k + np.arange(k)) % L, i]
+            frames.append(self._viewer.draw(self.model.grid, q[i], qt[i], x[i], self.config.footprint_radius, trail))
+        return tuple(frames)
 
     def close_extras(self, **kwargs):
         self._chunks = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
 
     # -- internals ------------------------------------------------------------------------------
+    def _record_trail(self, restarted):
+        """Append every env's position to the render trail; envs in ``restarted`` start a new trail."""
+        if self.render_mode is None:
+            return
+        L = len(self._trail)
+        self._trail[self._trail_at] = np.concatenate([self._to_numpy(c.x[:, :2]) for c in self._chunks])
+        self._trail_at = (self._trail_at + 1) % L
+        self._trail_count = np.minimum(self._trail_count + 1, L)
+        self._trail_count[restarted] = 1
+
     def _check_actions(self, actions):
         shape = self.action_space.shape
         if self._torch:
