@@ -29,10 +29,18 @@ _STATE_FIELDS = tuple(f.name for f in dataclasses.fields(CoverageState))
 class ClarityCoverageVectorEnv(VectorEnv):
     """``num_envs`` coverage tasks (see :class:`~clarity_gym.envs.coverage.ClarityCoverageEnv`) in one batch.
 
+    ## Spaces and returns
+    ``single_observation_space`` / ``single_action_space`` are the single env's; ``observation_space`` and
+    ``action_space`` are them batched (``Dict(state: (N, 2), clarity: (N, nx*ny), target: (N, nx*ny))``,
+    ``Box(-1, 1, (N, 2))``). ``step`` returns float64 rewards and bool flags of shape ``(N,)``; infos hold
+    the single env's keys (``mean_deficit``, ``mean_error``, ``fraction_at_target``, ``t``, ``rewards``)
+    as ``(N,)`` arrays with ``_key`` masks, in ``SyncVectorEnv``'s layout.
+
     ## Arguments
     ``ClarityCoverageVectorEnv(num_envs, config=None, *, device=None, dtype="float32",
     autoreset_mode=AutoresetMode.NEXT_STEP, env_configs=None, chunk_size=None, max_episode_steps=None,
-    **overrides)``; ``gym.make_vec("ClarityCoverage-v0", num_envs=N, ...)`` passes the same keywords.
+    render_mode=None, **overrides)``; ``gym.make_vec("ClarityCoverage-v0", num_envs=N, ...)`` passes the
+    same keywords.
 
     - ``config`` / ``overrides``: any field of :class:`~clarity_gym.envs.coverage.CoverageConfig`, shared
       by every env (validated; unknown keys raise ``ValueError``).
@@ -50,6 +58,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
     - ``chunk_size``: envs per core call (numpy default 1024, which keeps every temporary map array
       small enough for the allocator to reuse; torch default: the whole batch).
     - ``max_episode_steps``: optional extra step limit (truncation), like ``gym.make``'s ``TimeLimit``.
+    - ``render_mode``: ``None`` or ``"rgb_array"`` (:meth:`render` returns one frame per env).
 
     ## Seeding
     Every env has its own ``np.random.Generator``: ``reset(seed=s)`` seeds env ``i`` with ``s + i``
