@@ -185,6 +185,27 @@ class OracleGrid:
         i0 = torch.floor(s).clamp(max=self.q_points - 2)
         return i0.long(), s - i0
 
+    def q_stencil_cubic(self, q: torch.Tensor):
+        """Cubic Lagrange stencil of ``q`` on the clarity nodes: 4 consecutive nodes (shifted inwards at
+        the ends of [0, 1], never extrapolating), as ``(index, weight, bracket)``: ``(..., 4)`` indices and
+        weights and the ``(..., 2)`` positions in the stencil of the two nodes bracketing ``q``."""
+        i0, a = self.q_stencil(q)
+        n = self.q_points
+        if n < 4:
+            raise ValueError(f"cubic interpolation in q needs q_points >= 4, got {n}")
+        start = (i0 - 1).clamp(0, n - 4)
+        s = (i0 - start).to(a.dtype) + a  # position of q in stencil coordinates 0..3
+        w = []
+        for j in range(4):
+            wj = torch.ones_like(s)
+            for m in range(4):
+                if m != j:
+                    wj = wj * (s - m) / (j - m)
+            w.append(wj)
+        idx = torch.stack([start + j for j in range(4)], -1)
+        lo = i0 - start
+        return idx, torch.stack(w, -1), torch.stack([lo, lo + 1], -1)
+
     def describe(self) -> dict:
         return {
             "state_shape": list(self.state_shape),

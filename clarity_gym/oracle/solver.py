@@ -15,7 +15,7 @@ interpolation weights are the same for every clarity node: they form one sparse 
 ``(n_u * n_x, n_x)``, built once. A step is then one sparse-dense product ``A @ V`` (``V`` is
 ``(n_x, n_q)``), a clamp of the cubic interpolant to the range of its cell's corner values (so ``V``
 never leaves the range of its data: ``0 <= V <= 1``, no overshoot past the sensing-everywhere value),
-a linear interpolation in ``q`` at the precomputed ``q+`` and a max over controls.
+an interpolation in ``q`` at the precomputed ``q+`` (cubic, clamped likewise) and a max over controls.
 """
 
 from __future__ import annotations
@@ -45,8 +45,9 @@ class SolverSettings:
     """Numerical settings of :func:`solve` (plain data).
 
     ``dt``: time step (s; the horizon is split into ``ceil(T / dt)`` equal steps). ``interpolation``:
-    ``"cubic"`` (Keys' cubic convolution, clamped to each cell's corner range) or ``"linear"``
-    (multilinear: monotone, first order). ``snapshot_dt``: keep ``V`` every this many seconds of
+    ``"cubic"`` (Keys' cubic convolution in every state axis and in
+    ``q``, clamped to the range of the bracketing nodes' values) or ``"linear"`` (multilinear: monotone,
+    first order). ``snapshot_dt``: keep ``V`` every this many seconds of
     time-to-go (rounded to whole steps; the terminal and initial values are always kept).
     ``dtype``: ``"float32"`` or ``"float64"``. ``device``: a torch device (``None``: CUDA if available).
     ``progress``: show a progress bar. ``device`` and ``progress`` do not change the result.
@@ -108,6 +109,15 @@ def solve_params(problem: PerceivabilityProblem, grid: OracleGrid, horizon: floa
     }
 
 
+def _complement(bracket):
+    """The two stencil positions (of 0..3) not in ``bracket (..., 2)`` (consecutive positions)."""
+    lo = bracket[..., :1]
+    # bracket is (0,1), (1,2) or (2,3): the others are (2,3), (0,3), (0,1)
+    first = torch.where(lo == 0, 2, 0)
+    second = torch.where(lo == 2, 1, 3)
+    return torch.cat([first, second], -1)
+
+
 def _characteristics(problem, grid, dt, order, dtype, device):
     """The sparse foot-interpolation matrix ``A``, the limiter cells and the ``q+`` stencils."""
     X = grid.nodes(torch.float64, device)  # (n_x, n)
@@ -126,8 +136,15 @@ def _characteristics(problem, grid, dt, order, dtype, device):
         cells.append(grid.cell(foot))
         gamma = problem.information_rate(mid)  # (n_x,)
         q_next = clarity_step(qn[None, :], gamma[:, None], float(problem.Q), dt)  # (n_x, n_q), exact
-        i0, a = grid.q_stencil(q_next)
-        qi.append(i0)
+        if order == "cubic":
+            i, a, br = grid.q_stencil_cubic(q_next)
+            # put the bracketing nodes first: the clamp in the step uses stencil entries 0 and 1
+            order_idx = torch.cat([br, _complement(br)], -1)
+            i, a = i.gather(-1, order_idx), a.gather(-1, order_idx)
+        else:
+            i, a = grid.q_stencil(q_next)
+            i, a = torch.stack([i, i + 1], -1), torch.stack([1.0 - a, a], -1)
+        qi.append(i)
         qa.append(a)
     A = torch.sparse_coo_tensor(
         torch.stack([torch.cat(rows), torch.cat(cols)]), torch.cat(vals).to(dtype), (n_u * n_x, n_x),
@@ -136,8 +153,9 @@ def _characteristics(problem, grid, dt, order, dtype, device):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
         A = A.to_sparse_csr()
-    qi = torch.stack(qi)  # (n_u, n_x, n_q)
-    return A, torch.cat(cells), qi, qi + 1, torch.stack(qa).to(dtype), n_u
+    qi = torch.stack(qi).movedim(-1, 0).contiguous()  # (k, n_u, n_x, n_q): k = 2 (linear) or 4 (cubic)
+    qa = torch.stack(qa).movedim(-1, 0).to(dtype).contiguous()
+    return A, torch.cat(cells), qi, qa, n_u
 
 
 def solve(
@@ -174,7 +192,7 @@ def solve(
     every = max(1, int(round(settings.snapshot_dt / dt)))
     t0 = time.perf_counter()
     cubic = settings.interpolation == "cubic"
-    A, cells, qi, qi1, qa, n_u = _characteristics(problem, grid, dt, settings.interpolation, dtype, device)
+    A, cells, qi, qa, n_u = _characteristics(problem, grid, dt, settings.interpolation, dtype, device)
     corners = [c.to(device) for c in grid.cell_corners()] if cubic else None
     t_pre = time.perf_counter() - t0
     n_x, n_q = grid.n_states, grid.q_points
@@ -191,7 +209,12 @@ def solve(
                 lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
             G = torch.maximum(torch.minimum(G, hi.index_select(0, cells)), lo.index_select(0, cells))
         G = G.view(n_u, n_x, n_q)
-        Vu = torch.lerp(G.gather(2, qi), G.gather(2, qi1), qa)  # linear in q at the exact q+
+        if cubic:  # cubic in q at the exact q+, clamped to the bracketing nodes' values
+            g1, g2 = G.gather(2, qi[0]), G.gather(2, qi[1])
+            Vu = qa[0] * g1 + qa[1] * g2 + qa[2] * G.gather(2, qi[2]) + qa[3] * G.gather(2, qi[3])
+            Vu = torch.maximum(torch.minimum(Vu, torch.maximum(g1, g2)), torch.minimum(g1, g2))
+        else:  # linear in q at the exact q+
+            Vu = qa[0] * G.gather(2, qi[0]) + qa[1] * G.gather(2, qi[1])
         V, arg = Vu.max(0)
         if k % every == 0 or k == n_steps:
             taus.append(k * dt)
