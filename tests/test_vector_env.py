@@ -197,6 +197,8 @@ def test_invalid_arguments_raise_value_errors_naming_them():
         vec.step(np.array([[0.0, 0.0], [np.nan, 0.0]]))
     with pytest.raises(ValueError, match="seed list"):
         vec.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="-4"):
+        vec.reset(seed=[0, -4])
 
 
 def test_env_configs_give_each_env_its_own_target_map():

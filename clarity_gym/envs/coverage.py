@@ -207,6 +207,9 @@ class CoverageModel:
     def reset_many(self, rngs, configs=None) -> CoverageState:
         """One initial state per generator in ``rngs``; row ``i`` equals ``reset(rngs[i], 1)``.
 
+        ``rngs`` is any sequence of generators; ``rngs[i]`` is only read for rows that draw (a random
+        start or target), so a lazy sequence never builds the others.
+
         ``configs`` (optional, one per row) are configs that differ from :attr:`config` only in
         :data:`RESET_KEYS` (start, heading, target map, q0). Only random starts and random targets
         are drawn row by row (each from its row's generator, start first, as in :meth:`reset`); targets
@@ -427,6 +430,10 @@ def obs_maps(observation: dict, grid_shape) -> tuple[np.ndarray, np.ndarray]:
 #: Observation types by name (``obs_type`` config key). Each has ``space(model)`` and ``observe(model, state)``
 #: returning batched arrays.
 OBS_TYPES: dict[str, Any] = {"dict": DictObservation}
+
+from .coverage_obs import EgoObservation  # noqa: E402  (needs the classes above)
+
+OBS_TYPES["ego"] = EgoObservation
 
 
 class ClarityCoverageEnv(gym.Env):

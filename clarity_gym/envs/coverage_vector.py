@@ -26,6 +26,19 @@ __all__ = ["ClarityCoverageVectorEnv"]
 _STATE_FIELDS = tuple(f.name for f in dataclasses.fields(CoverageState))
 
 
+class _LazyGenerators:
+    """The generators of envs ``idx`` as a sequence, each made only when indexed."""
+
+    def __init__(self, make, idx):
+        self._make, self._idx = make, idx
+
+    def __len__(self):
+        return len(self._idx)
+
+    def __getitem__(self, j):
+        return self._make(int(self._idx[j]))
+
+
 class ClarityCoverageVectorEnv(VectorEnv):
     """``num_envs`` coverage tasks (see :class:`~clarity_gym.envs.coverage.ClarityCoverageEnv`) in one batch.
 
@@ -176,16 +189,27 @@ class ClarityCoverageVectorEnv(VectorEnv):
     # -- seeding --------------------------------------------------------------------------------
     @property
     def np_random(self) -> tuple[np.random.Generator, ...]:
-        """Every env's random generator (created unseeded on first use)."""
-        for i, r in enumerate(self._rngs):
-            if r is None:
-                self._rngs[i], self._seeds[i] = seeding.np_random()
-        return tuple(self._rngs)
+        """Every env's random generator (an env never seeded gets a randomly seeded one)."""
+        return tuple(self._rng(i) for i in range(self.num_envs))
 
     @property
-    def np_random_seed(self) -> tuple[int | None, ...]:
+    def np_random_seed(self) -> tuple[int, ...]:
         self.np_random  # noqa: B018 - create missing generators
         return tuple(self._seeds)
+
+    def _rng(self, i: int) -> np.random.Generator:
+        """Env ``i``'s generator, created from its pending seed on first use.
+
+        Generators are made lazily (a fixed start and a fixed target draw nothing), so seeding a large
+        batch costs nothing until an env actually draws; the draws are those of a generator made at
+        seeding time.
+        """
+        if self._rngs[i] is None:
+            self._rngs[i], self._seeds[i] = seeding.np_random(self._seeds[i])
+        return self._rngs[i]
+
+    def _generators(self, idx) -> _LazyGenerators:
+        return _LazyGenerators(self._rng, idx)
 
     def _seed(self, seed):
         if seed is None:
@@ -197,10 +221,11 @@ class ClarityCoverageVectorEnv(VectorEnv):
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed list must have one seed per env ({self.num_envs}), got {len(seeds)}")
         for i, s in enumerate(seeds):
-            if s is not None:
-                self._rngs[i], self._seeds[i] = seeding.np_random(s)
-            elif self._rngs[i] is None:
-                self._rngs[i], self._seeds[i] = seeding.np_random()
+            if s is None:
+                continue  # keep env i's generator (or its pending seed)
+            if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
+                raise ValueError(f"seeds must be non-negative integers or None, got {s!r} for env {i}")
+            self._rngs[i], self._seeds[i] = None, int(s)
 
     # -- gym API --------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -225,7 +250,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
         self._seed(seed)
         if mask is None:
             idx = np.arange(self.num_envs)
-            fresh = self.model.reset_many(self._rngs, self._configs)
+            fresh = self.model.reset_many(self._generators(range(self.num_envs)), self._configs)
             self._chunks = [fresh.index(sl) for sl in self._slices]
             mask = np.ones(self.num_envs, dtype=bool)
         else:
@@ -355,7 +380,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
 
     def _reset_envs(self, idx: np.ndarray):
         """Fresh episodes for envs ``idx`` (sorted), each from its own generator and config."""
-        fresh = self.model.reset_many([self._rngs[i] for i in idx], [self._configs[i] for i in idx])
+        fresh = self.model.reset_many(self._generators(idx), [self._configs[i] for i in idx])
         C = self.chunk_size
         chunk_of = idx // C
         for c in np.unique(chunk_of):
