@@ -12,5 +12,8 @@ register_policy("landing-nominal", "agents.cbf:make_nominal")
 register_policy("cbf-qp", "agents.cbf:make_cbf_qp")
 # Perceivability (paper Fig. 3): the HJB-optimal controller from the oracle's value function.
 register_policy("hjb", "agents.hjb:HJBPolicy")
+# RL agents: saved Stable-Baselines3 models ("ppo:PATH", "sac:PATH"; agents/sb3_agent.py).
+register_policy("ppo", "agents.sb3_agent:make_ppo")
+register_policy("sac", "agents.sb3_agent:make_sac")
 
 __all__ = ["POLICIES", "Policy", "make_policy", "register_policy"]

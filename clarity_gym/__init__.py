@@ -29,6 +29,22 @@ ENV_SPECS = {
         entry_point="clarity_gym.envs.coverage:ClarityCoverageEnv",
         vector_entry_point="clarity_gym.envs.coverage_vector:ClarityCoverageVectorEnv",
     ),
+    # Benchmark variant where planning matters (RL results in results/coverage_rl.md): 32 x 32 cells, a
+    # sensing rate gamma = C^2/R = 20 against a decay Q = 0.15 (cells fade within seconds), a random target
+    # map and start per episode, 10 s (five domain crossings at 0.5 m/s), no early termination.
+    "ClarityCoverageDecay-v0": dict(
+        entry_point="clarity_gym.envs.coverage:ClarityCoverageEnv",
+        vector_entry_point="clarity_gym.envs.coverage_vector:ClarityCoverageVectorEnv",
+        kwargs=dict(
+            grid_shape=(32, 32),
+            R=0.05,
+            Q=0.15,
+            target="random",
+            start="random",
+            horizon=10.0,
+            terminate_at_target=False,
+        ),
+    ),
     "ClarityLanding-v0": dict(entry_point="clarity_gym.envs.landing:ClarityLandingEnv"),
     "ClarityPerceive-v0": dict(entry_point="clarity_gym.envs.perceive:ClarityPerceiveEnv"),
     "ClarityPerceiveDubins-v0": dict(

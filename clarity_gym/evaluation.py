@@ -30,6 +30,7 @@ __all__ = [
     "write_csv",
     "plot_metric",
     "seed_independent_policies",
+    "paired_differences",
 ]
 
 #: Summary metrics, in table order, when the env's info has them.
@@ -307,6 +308,44 @@ def summary_rows(result: EvaluationResult, metrics=None) -> list[dict]:
         row["wall_s"] = float(sum(r.wall_time for r in runs))
         out.append(row)
     return out
+
+
+def paired_differences(result: EvaluationResult, policy: str, metric: str = "mean_deficit") -> list[dict]:
+    """``policy`` against every other policy on the seeds both ran: per seed the difference of the
+    time-averaged ``metric`` (``policy`` minus the other), its mean and 95% t CI half-width over seeds
+    (``diff``), and the relative change ``diff / mean(other)`` (``relative``). Seeds pair the episodes
+    (same start and target map), so the CI is far tighter than comparing the two policies' own CIs.
+    An unknown policy or metric raises ``ValueError`` naming it."""
+    if policy not in result.policies:
+        raise ValueError(f"policy {policy!r} is not in this evaluation: {result.policies}")
+    if result.runs and metric not in result.metric_names:
+        raise ValueError(f"metric {metric!r} was not recorded; recorded: {result.metric_names}")
+
+    def averages(spec):
+        return {r.seed: float(r.metrics[metric][1:].mean() if len(r.metrics[metric]) > 1 else r.metrics[metric][0]) for r in result.runs_of(spec)}
+
+    mine = averages(policy)
+    rows = []
+    for other in result.policies:
+        if other == policy:
+            continue
+        theirs = averages(other)
+        seeds = sorted(set(mine) & set(theirs))
+        if not seeds:
+            continue
+        d = np.array([mine[s] - theirs[s] for s in seeds])
+        ref = float(np.mean([theirs[s] for s in seeds]))
+        diff = mean_ci(d)
+        rows.append(
+            {
+                "policy": f"{policy} - {other}",
+                "seeds": len(seeds),
+                f"{metric}_avg_diff": diff,
+                "relative_%": (100 * diff[0] / ref, 100 * diff[1] / abs(ref)) if ref else (float("nan"), float("nan")),
+                "ci_excludes_0": bool(abs(diff[0]) > diff[1]),
+            }
+        )
+    return rows
 
 
 def seed_independent_policies(result: EvaluationResult) -> list[str]:

@@ -45,6 +45,14 @@ def add_parser(sub):
         action="store_true",
         help="run all seeds of a policy at once in the env's vector env, predicting on the batch",
     )
+    p.add_argument(
+        "--paired",
+        default=None,
+        metavar="SPEC",
+        help="also print paired differences (same seeds) of SPEC's time-averaged --paired-metric against "
+        "every other policy, with 95%% CIs",
+    )
+    p.add_argument("--paired-metric", default="mean_deficit", help="metric of --paired (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -92,6 +100,16 @@ def run(args) -> int:
     print(f"env {args.env}  seeds {seeds[0]}..{seeds[-1]}  steps <= {n_steps}  overrides {result.env_kwargs or '{}'}")
     print("final = at the last step, avg = time average over the episode; ± is the 95% CI half-width over seeds")
     print(format_table(rows))
+    if args.paired is not None:
+        from clarity_gym.evaluation import paired_differences
+
+        try:
+            paired = paired_differences(result, args.paired, args.paired_metric)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"paired differences of the time-averaged {args.paired_metric} (negative: {args.paired} lower), 95% CI over seeds")
+        print(format_table(paired))
     same = seed_independent_policies(result)
     if same:
         print(

@@ -1,0 +1,123 @@
+"""Stable-Baselines3 models as policies of the common contract: specs ``ppo:PATH`` and ``sac:PATH``.
+
+A model saved by :func:`clarity_gym.training.train` records the env id and config overrides it was
+trained on; the policy checks that the evaluation env is the same task (every config field equal except
+``obs_type``) and raises ``ValueError`` naming the differing fields otherwise. A coverage model trained on
+``obs_type="ego"`` also runs in an env observing ``"dict"`` (the baselines' observation): the ego
+observation is computed from the dict one (:func:`clarity_gym.envs.coverage_obs.ego_from_dict`).
+Actions are SB3's deterministic ``predict``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+
+from .base import Policy
+
+__all__ = ["SB3Policy", "make_ppo", "make_sac", "config_differences"]
+
+
+def config_differences(a, b, ignore=("obs_type",)) -> list[str]:
+    """Names of the dataclass fields in which configs ``a`` and ``b`` differ (arrays compared by value)."""
+    out = []
+    for f in dataclasses.fields(a):
+        if f.name in ignore:
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name, None)
+        try:
+            same = bool(np.array_equal(np.asarray(x, dtype=object), np.asarray(y, dtype=object))) if not isinstance(x, dict) else x == y
+        except Exception:  # noqa: BLE001  (incomparable values differ)
+            same = False
+        if not same:
+            out.append(f.name)
+    return out
+
+
+class SB3Policy(Policy):
+    """A loaded SB3 model (``algo`` ``"ppo"`` or ``"sac"``) behind :class:`agents.base.Policy`."""
+
+    def __init__(self, observation_space, action_space, config=None, path=None, algo: str = "ppo", device: str = "cpu"):
+        super().__init__(observation_space, action_space, config)
+        if not path:
+            raise ValueError(f"{algo} policy needs a model path: '{algo}:PATH/TO/model.zip'")
+        p = Path(path)
+        if not p.exists() and p.with_suffix(".zip").exists():
+            p = p.with_suffix(".zip")
+        if not p.exists():
+            raise ValueError(f"{algo} model file not found: {str(path)!r}")
+        from stable_baselines3 import PPO, SAC
+
+        self.model = {"ppo": PPO, "sac": SAC}[algo].load(p, device=device)
+        self.path, self.algo = p, algo
+        self.env_id = getattr(self.model, "clarity_env_id", None)
+        self.env_kwargs = dict(getattr(self.model, "clarity_env_kwargs", {}) or {})
+        self._ego_model = None
+        self._check_task(config)
+        mspace = self.model.observation_space
+        if _same_space(mspace, observation_space):
+            self._convert = None
+        elif _is_coverage_dict(observation_space) and self.env_kwargs.get("obs_type") == "ego":
+            from clarity_gym.envs.coverage import CoverageModel
+
+            self._ego_model = CoverageModel(dataclasses.replace(config, obs_type="ego"))
+            if not _same_space(self._ego_model.observation_space(), mspace):
+                raise ValueError(f"{p}: the model's observation space {mspace} does not fit this env's ego observation")
+            self._convert = "ego_from_dict"
+        else:
+            raise ValueError(f"{p}: model observation space {mspace} does not match the env's {observation_space}")
+        if self.model.action_space.shape != action_space.shape:
+            raise ValueError(f"{p}: model action shape {self.model.action_space.shape} != env's {action_space.shape}")
+
+    def _check_task(self, config):
+        """The env this policy runs in must be the task the model was trained on (up to ``obs_type``)."""
+        if self.env_id is None or config is None or not dataclasses.is_dataclass(config):
+            return
+        import gymnasium as gym
+
+        import clarity_gym  # noqa: F401
+
+        env = gym.make(self.env_id, **self.env_kwargs)
+        trained = getattr(env.unwrapped, "config", None)
+        env.close()
+        if trained is None or type(trained) is not type(config):
+            raise ValueError(f"{self.path}: trained on {self.env_id}, whose config type differs from this env's")
+        diff = config_differences(config, trained)
+        if diff:
+            detail = ", ".join(f"{k}: env {getattr(config, k)!r} vs model {getattr(trained, k)!r}" for k in diff)
+            raise ValueError(f"{self.path}: env config differs from the model's training env ({self.env_id}) in {detail}")
+
+    def act(self, observation, state, deterministic: bool = True):
+        if self._convert == "ego_from_dict":
+            from clarity_gym.envs.coverage_obs import ego_from_dict
+
+            observation = ego_from_dict(self._ego_model, observation)
+        actions, _ = self.model.predict(observation, deterministic=deterministic)
+        return actions, state
+
+
+def _same_space(a: spaces.Space, b: spaces.Space) -> bool:
+    if isinstance(a, spaces.Dict) != isinstance(b, spaces.Dict):
+        return False
+    if isinstance(a, spaces.Dict):
+        return set(a.spaces) == set(b.spaces) and all(_same_space(a[k], b[k]) for k in a.spaces)
+    return a.shape == b.shape and np.array_equal(a.low, b.low) and np.array_equal(a.high, b.high)
+
+
+def _is_coverage_dict(space: spaces.Space) -> bool:
+    return isinstance(space, spaces.Dict) and {"state", "clarity", "target"} <= set(space.spaces)
+
+
+def _make(algo):
+    def factory(env, arg=None, **kwargs) -> SB3Policy:
+        return SB3Policy.from_env(env, path=arg, algo=algo, **kwargs)
+
+    factory.__doc__ = f"Registry factory: ``'{algo}:PATH'`` loads a saved SB3 {algo.upper()} model."
+    return factory
+
+
+make_ppo = _make("ppo")
+make_sac = _make("sac")

@@ -1,0 +1,159 @@
+"""A coverage observation that policies can learn from: ``obs_type="ego"``.
+
+The full ``dict`` observation (two ``nx * ny`` maps) is what the model-based baselines need, but an MLP
+learns poorly from it: the cells that matter move with the robot. :class:`EgoObservation` gives, all
+float32 and all functions of the robot state and the two maps (so a policy trained on it can also be
+driven from the ``dict`` observation, see :func:`ego_from_dict`):
+
+| key              | space                              | meaning                                          |
+|------------------|------------------------------------|--------------------------------------------------|
+| `position`       | `Box(-1, 1, (2,))` (Dubins: `(4,)`) | robot position scaled to [-1, 1] (+ cos, sin of heading) |
+| `local_deficit`  | `Box(0, 1, (w * w,))`              | clarity deficit ``max(q_T - q, 0)`` in a ``w x w`` cell window centred on the robot's cell (axis-aligned; cells outside the domain read 0) |
+| `global_deficit` | `Box(0, 1, (px * py,))`            | the deficit map average-pooled to ``px x py`` blocks |
+| `global_target`  | `Box(0, 1, (px * py,))`            | the target map ``q_T`` pooled likewise (where clarity will be needed again as it decays) |
+
+Arrays are flattened in C order of ``[ix, iy]``. ``w = 2 r + 1`` with ``r = ceil(1.5 * footprint_radius /
+cell width)`` cells; pooling to ``(8, 8)`` blocks (fewer when the grid is smaller), blocks split the cells as
+evenly as ``round(linspace)`` allows. numpy arrays or torch tensors (the model's backend).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from gymnasium import spaces
+
+__all__ = ["EgoObservation", "ego_from_dict", "ego_layout"]
+
+#: Pooled global map shape (at most the grid shape).
+POOL_SHAPE = (8, 8)
+#: Half-width of the local window, in footprint radii.
+LOCAL_REACH = 1.5
+
+
+def ego_layout(config) -> tuple[int, tuple[int, int]]:
+    """``(r, (px, py))``: local window half-width in cells and pooled shape for a coverage config."""
+    grid = config.grid
+    cell = min(grid.cell_size)
+    r = max(1, int(math.ceil(LOCAL_REACH * config.footprint_radius / cell - 1e-9)))
+    pool = tuple(min(p, n) for p, n in zip(POOL_SHAPE, grid.shape))
+    return r, pool
+
+
+def _pool_matrix(n: int, p: int) -> np.ndarray:
+    """``(p, n)`` averaging matrix: row ``i`` averages the cells of block ``i``."""
+    edges = np.round(np.linspace(0, n, p + 1)).astype(int)
+    m = np.zeros((p, n))
+    for i in range(p):
+        m[i, edges[i] : edges[i + 1]] = 1.0 / (edges[i + 1] - edges[i])
+    return m
+
+
+class EgoObservation:
+    """``obs_type="ego"``: local deficit window, pooled global deficit and target maps, position."""
+
+    @staticmethod
+    def space(model) -> spaces.Dict:
+        r, (px, py) = ego_layout(model.config)
+        w = 2 * r + 1
+        n_pos = 4 if model.config.dynamics == "dubins" else 2
+        return spaces.Dict(
+            {
+                "position": spaces.Box(-1.0, 1.0, (n_pos,), np.float32),
+                "local_deficit": spaces.Box(0.0, 1.0, (w * w,), np.float32),
+                "global_deficit": spaces.Box(0.0, 1.0, (px * py,), np.float32),
+                "global_target": spaces.Box(0.0, 1.0, (px * py,), np.float32),
+            }
+        )
+
+    @staticmethod
+    def _constants(model):
+        """Per-model constants, built once: window offsets, pooling matrices (on the model's backend)."""
+        cache = getattr(model, "_ego_cache", None)
+        if cache is not None:
+            return cache
+        r, (px, py) = ego_layout(model.config)
+        nx, ny = model.grid.shape
+        px_m, py_m = _pool_matrix(nx, px), _pool_matrix(ny, py).T
+        if model.xp is not np:
+            t = model.xp.as_tensor
+            px_m = t(px_m, dtype=model.dtype, device=model.device)
+            py_m = t(py_m, dtype=model.dtype, device=model.device)
+            offs = model.xp.arange(2 * r + 1, device=model.device)
+        else:
+            px_m, py_m = px_m.astype(model._np_dtype), py_m.astype(model._np_dtype)
+            offs = np.arange(2 * r + 1)
+        cache = (r, px_m, py_m, offs, np.array(model.grid.cell_size), model.grid.low, model.grid.high)
+        model._ego_cache = cache
+        return cache
+
+    @staticmethod
+    def observe(model, state) -> dict:
+        xp = model.xp
+        r, px_m, py_m, offs, cell, lo, hi = EgoObservation._constants(model)
+        B = len(state.x)
+        nx, ny = model.grid.shape
+        torch = xp is not np
+        if torch:
+            deficit = (state.q_target - state.q).clamp_(min=0.0)
+            import torch.nn.functional as F
+
+            padded = F.pad(deficit, (r, r, r, r))
+            x = state.x
+            lo_t = xp.as_tensor(lo, dtype=x.dtype, device=x.device)
+            hi_t = xp.as_tensor(hi, dtype=x.dtype, device=x.device)
+            cell_t = xp.as_tensor(cell, dtype=x.dtype, device=x.device)
+            ix = ((x[:, 0] - lo_t[0]) / cell_t[0]).floor().long().clamp(0, nx - 1)
+            iy = ((x[:, 1] - lo_t[1]) / cell_t[1]).floor().long().clamp(0, ny - 1)
+            rows = xp.arange(B, device=x.device)[:, None, None]
+            pos = ((x[:, :2] - lo_t) / (hi_t - lo_t) * 2.0 - 1.0).clamp(-1.0, 1.0)
+            if model.config.dynamics == "dubins":
+                pos = xp.cat([pos, xp.cos(x[:, 2:3]), xp.sin(x[:, 2:3])], 1)
+        else:
+            deficit = np.maximum(state.q_target - state.q, 0.0)
+            padded = np.pad(deficit, ((0, 0), (r, r), (r, r)))
+            x = np.asarray(state.x)
+            ix = np.clip(np.floor((x[:, 0] - lo[0]) / cell[0]).astype(np.int64), 0, nx - 1)
+            iy = np.clip(np.floor((x[:, 1] - lo[1]) / cell[1]).astype(np.int64), 0, ny - 1)
+            rows = np.arange(B)[:, None, None]
+            pos = np.clip((x[:, :2] - lo) / (hi - lo) * 2.0 - 1.0, -1.0, 1.0)
+            if model.config.dynamics == "dubins":
+                pos = np.concatenate([pos, np.cos(x[:, 2:3]), np.sin(x[:, 2:3])], 1)
+        # padded index of cell ix + k - r is ix + k: the window is padded[ix : ix + 2r + 1]
+        local = padded[rows, (ix[:, None] + offs)[:, :, None], (iy[:, None] + offs)[:, None, :]]
+        g_def = px_m @ deficit @ py_m
+        g_tgt = px_m @ state.q_target @ py_m
+        parts = {
+            "position": pos,
+            "local_deficit": local.reshape(B, -1),
+            "global_deficit": g_def.reshape(B, -1),
+            "global_target": g_tgt.reshape(B, -1),
+        }
+        if torch:
+            f32 = xp.float32
+            out = {k: v.to(f32) for k, v in parts.items()}
+            for k in ("local_deficit", "global_deficit", "global_target"):
+                out[k].clamp_(0.0, 1.0)  # a pooled mean of values <= 1 can round just above 1
+            return out
+        out = {k: np.asarray(v, dtype=np.float32) for k, v in parts.items()}
+        for k in ("local_deficit", "global_deficit", "global_target"):
+            np.clip(out[k], 0.0, 1.0, out=out[k])
+        return out
+
+
+def ego_from_dict(model, observation: dict) -> dict:
+    """The ``ego`` observation of a (batched) ``dict`` observation of the same task.
+
+    ``model`` is a :class:`~clarity_gym.envs.coverage.CoverageModel` (numpy) of the task; the ``dict``
+    observation holds the robot state and both maps, which is all :class:`EgoObservation` reads.
+    """
+    from .coverage import CoverageState
+
+    x = np.asarray(observation["state"], dtype=np.float64)
+    B = len(x)
+    shape = (B, *model.grid.shape)
+    q = np.asarray(observation["clarity"], dtype=model._np_dtype).reshape(shape)
+    qt = np.asarray(observation["target"], dtype=model._np_dtype).reshape(shape)
+    state = CoverageState(x, q, qt, np.zeros(B, dtype=np.int64), np.zeros(B))
+    return EgoObservation.observe(model, state)
