@@ -60,8 +60,7 @@ def make_train_env(env_id: str, n_envs: int, env_kwargs: dict, seed: int):
     """An SB3 ``VecEnv`` of ``n_envs`` copies (native vector env if registered, else ``DummyVecEnv``),
     wrapped in ``VecMonitor`` for episode statistics and seeded with ``seed``."""
     import gymnasium as gym
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecMonitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     import clarity_gym  # noqa: F401  (registers the ids)
 
@@ -70,7 +69,7 @@ def make_train_env(env_id: str, n_envs: int, env_kwargs: dict, seed: int):
 
         venv = make_sb3_vec_env(env_id, num_envs=n_envs, **env_kwargs)
     else:
-        venv = make_vec_env(lambda: gym.make(env_id, **env_kwargs), n_envs=n_envs)
+        venv = DummyVecEnv([lambda: gym.make(env_id, **env_kwargs) for _ in range(n_envs)])
     venv.seed(seed)
     return VecMonitor(venv)
 
@@ -83,6 +82,7 @@ class TrainResult:
     wall_s: float
     interrupted: bool
     episode_returns: list  #: mean episode return of each rollout (Monitor), in order
+    model: Any = None  #: the trained SB3 model (as saved)
 
 
 def _progress_callback(total: int, disable: bool):
@@ -199,4 +199,4 @@ def train(
     }
     (out / "train.json").write_text(json.dumps(info, indent=2, default=str))
     venv.close()
-    return TrainResult(path, out, int(model.num_timesteps), wall, interrupted, list(getattr(bar, "returns", [])))
+    return TrainResult(path, out, int(model.num_timesteps), wall, interrupted, list(getattr(bar, "returns", [])), model)

@@ -1,0 +1,133 @@
+"""SB3 training smoke tests: train a few thousand steps, save, load as a policy, evaluate through the CLI;
+the loaded model acts exactly as the trained one; task mismatches are refused by name."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import clarity_gym  # noqa: F401
+from agents import make_policy
+from clarity_gym.cli import main
+from clarity_gym.envs.coverage import CoverageModel
+from clarity_gym.envs.coverage_obs import ego_from_dict
+from clarity_gym.training import load_hyperparams, train
+
+SMALL = {"n_envs": 8, "n_steps": 128, "batch_size": 256, "n_epochs": 2, "policy_kwargs": {"net_arch": [32, 32]}}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    return train("ClarityCoverageDecay-v0", "ppo", 2048, seed=3, out_dir=out, hyperparams=SMALL, progress=False)
+
+
+def test_train_writes_model_logs_checkpoints(trained):
+    assert trained.model_path.exists() and trained.steps == 2048 and not trained.interrupted
+    assert (trained.out_dir / "progress.csv").exists()
+    info = json.loads((trained.out_dir / "train.json").read_text())
+    assert info["env_id"] == "ClarityCoverageDecay-v0" and info["env_kwargs"] == {"obs_type": "ego"}
+    assert info["n_envs"] == 8 and info["seed"] == 3
+    assert trained.model.clarity_env_kwargs == {"obs_type": "ego"}
+
+
+def test_loaded_policy_acts_like_the_trained_model(trained):
+    env = gym.make("ClarityCoverageDecay-v0", obs_type="ego")
+    policy = make_policy(f"ppo:{trained.model_path}", env)
+    obs, _ = env.reset(seed=11)
+    for _ in range(25):
+        want, _ = trained.model.predict(obs, deterministic=True)
+        got, _ = policy.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(got, want)
+        obs, *_ = env.step(got)
+
+
+def test_ego_model_runs_from_the_dict_observation(trained):
+    """In the baselines' env (obs_type='dict') the policy feeds the model the equivalent ego observation."""
+    dict_env = gym.make("ClarityCoverageDecay-v0")
+    ego_env = gym.make("ClarityCoverageDecay-v0", obs_type="ego")
+    policy = make_policy(f"ppo:{trained.model_path}", dict_env)
+    od, _ = dict_env.reset(seed=5)
+    oe, _ = ego_env.reset(seed=5)
+    for _ in range(20):
+        got, _ = policy.predict(od)
+        want, _ = trained.model.predict(oe, deterministic=True)
+        np.testing.assert_allclose(got, want, atol=1e-5)
+        od, *_ = dict_env.step(got)
+        oe, *_ = ego_env.step(got)
+    # batched predict agrees row by row
+    model = CoverageModel(ego_env.unwrapped.config)
+    batch = {k: np.stack([v, v]) for k, v in od.items()}
+    acts, _ = policy.predict(batch)
+    assert acts.shape == (2, 2)
+    np.testing.assert_allclose(acts[0], trained.model.predict({k: v[0] for k, v in ego_from_dict(model, batch).items()}, deterministic=True)[0], atol=1e-6)
+
+
+def test_policy_refuses_another_task(trained):
+    env = gym.make("ClarityCoverageDecay-v0", Q=0.05)
+    with pytest.raises(ValueError, match="'Q'|Q: env 0.05"):
+        make_policy(f"ppo:{trained.model_path}", env)
+    with pytest.raises(ValueError, match="not found.*nope.zip"):
+        make_policy("ppo:nope.zip", gym.make("ClarityCoverageDecay-v0"))
+    with pytest.raises(ValueError, match="model path"):
+        make_policy("ppo", gym.make("ClarityCoverageDecay-v0"))
+
+
+def test_cli_train_then_evaluate(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "train", "--env", "ClarityCoverageDecay-v0", "--algo", "ppo", "--steps", "1024", "--seed", "1",
+            "--out", str(out), "--no-progress", "--set", "n_envs=8", "n_steps=128", "batch_size=256", "n_epochs=1",
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    assert "trained ppo on ClarityCoverageDecay-v0" in capsys.readouterr().out
+    model = out / "model.zip"
+    rc = main(
+        [
+            "evaluate", "--env", "ClarityCoverageDecay-v0", "--policies", f"ppo:{model},greedy", "--seeds", "3",
+            "--vector", "--no-progress", "--out", str(tmp_path / "eval"), "--paired", f"ppo:{model}",
+        ]
+    )  # fmt: skip
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert f"ppo:{model}" in text and "greedy" in text and f"ppo:{model} - greedy" in text
+    assert (tmp_path / "eval" / "metrics.csv").exists()
+
+
+def test_cli_train_names_bad_input(tmp_path, capsys):
+    assert main(["train", "--env", "NoSuchEnv-v0", "--steps", "10", "--out", str(tmp_path)]) == 2
+    assert "NoSuchEnv-v0" in capsys.readouterr().err
+    assert main(["train", "--steps", "0", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "steps" in capsys.readouterr().err
+    assert main(["train", "--steps", "64", "--out", str(tmp_path), "--no-progress", "--env-kwargs", "Q=-1"]) == 2
+    assert "'Q'" in capsys.readouterr().err
+
+
+def test_hyperparams_table_merges_over_default():
+    hp = load_hyperparams("ClarityCoverageDecay-v0", "ppo")
+    assert hp["n_envs"] == 64 and hp["env_kwargs"] == {"obs_type": "ego"} and hp["normalize_reward"] is True
+    other = load_hyperparams("SomethingElse-v0", "ppo")
+    assert other["n_envs"] == 8 and "env_kwargs" not in other
+    with pytest.raises(ValueError, match="'a2c'"):
+        load_hyperparams("ClarityCoverageDecay-v0", "a2c")
+
+
+@pytest.mark.parametrize("env_id, algo", [("ClarityPerceive-v0", "ppo"), ("ClarityLanding-v0", "sac")])
+def test_other_envs_train_and_evaluate(tmp_path, env_id, algo, capsys):
+    hp = {"n_envs": 2} if algo == "ppo" else {"learning_starts": 64, "buffer_size": 1000, "batch_size": 32}
+    if algo == "ppo":
+        hp.update(n_steps=64, batch_size=64, n_epochs=1)
+    r = train(env_id, algo, 256, seed=0, out_dir=tmp_path / "m", hyperparams=hp, progress=False)
+    env = gym.make(env_id)
+    policy = make_policy(f"{algo}:{r.model_path}", env)
+    obs, _ = env.reset(seed=0)
+    want, _ = r.model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(policy.predict(obs)[0], want)
+    rc = main(
+        ["evaluate", "--env", env_id, "--policies", f"{algo}:{r.model_path}", "--seeds", "2", "--steps", "20",
+         "--no-progress", "--out", str(tmp_path / "eval")]
+    )  # fmt: skip
+    assert rc == 0 and f"{algo}:{r.model_path}" in capsys.readouterr().out
