@@ -17,14 +17,15 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from ..clarity import clarity_step, information_rate
-from ..config import check_choice, check_number, check_pair, from_overrides
+from ..config import check_choice, check_number, check_pair
 from ..dynamics import PlanarQuadrotor, wrap_angle
 from ..sensing import AltitudeNoise
+from .base import ModelEnv, row_info
+from .rendering import PygameCanvas
 
 __all__ = [
     "LandingConfig",
@@ -387,7 +388,7 @@ def split_observation(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return o[..., :6], o[..., 6], o[..., 7]
 
 
-class ClarityLandingEnv(gym.Env):
+class ClarityLandingEnv(ModelEnv):
     """Land a planar quadrotor on a site it localises on the way down (Agrawal & Panagou, Fig. 4).
 
     ## Description
@@ -437,116 +438,35 @@ class ClarityLandingEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     env_id = "ClarityLanding-v0"
-    default_config = LandingConfig()
+    config_cls = LandingConfig
+    model_cls = LandingModel
+    space_keys = SPACE_KEYS
 
-    def __init__(self, render_mode: str | None = None, config: LandingConfig | dict | None = None, **overrides):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if isinstance(config, LandingConfig):
-            base, extra = config, {}
-        else:
-            base, extra = self.default_config, dict(config or {})
-        self.config = from_overrides(LandingConfig, base, {**extra, **overrides}, where=self.env_id)
-        self.render_mode = render_mode
-        self._build()
-        self._state: LandingState | None = None
-        self._trail: list = []
-        self._viewer = None
+    def _model_step(self, action):
+        return self.model.step(self._state, action, self.np_random)
 
-    def _build(self):
-        self.model = LandingModel(self.config)
-        self.observation_space = self.model.observation_space()
-        self.action_space = self.model.action_space()
-
-    # -- gym API --------------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        if options:
-            bad = sorted(SPACE_KEYS & set(options))
-            if bad:
-                raise ValueError(f"reset options cannot change {bad}: they fix the spaces; pass them to gym.make")
-            self.config = from_overrides(LandingConfig, self.config, options, where=self.env_id)
-            self._build()
-        self._state = self.model.reset(self.np_random, 1)
-        self._trail = [self._state.x[0, :2].copy()]
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), self._info(self.model.metrics(self._state), {})
-
-    def step(self, action):
-        if self._state is None:
-            raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}: {action!r}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {action!r}")
-        self._state, reward, term, trunc, metrics = self.model.step(self._state, a[None], self.np_random)
-        self._trail.append(self._state.x[0, :2].copy())
-        if len(self._trail) > self.config.trail_length + 1:
-            del self._trail[0]
-        rewards = {k: float(v[0]) for k, v in metrics.pop("rewards").items()}
-        info = self._info(metrics, rewards)
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), float(reward[0]), bool(term[0]), bool(trunc[0]), info
-
-    def _obs(self):
-        obs = self.model.observe(self._state)
-        return {k: v[0] for k, v in obs.items()} if isinstance(obs, dict) else obs[0]
-
-    @staticmethod
-    def _info(metrics, rewards):
-        info = {k: (bool(v[0]) if v.dtype == bool else float(v[0])) for k, v in metrics.items()}
-        info["rewards"] = rewards
+    def _info(self, metrics, reward, terminated):
+        metrics = dict(metrics)
+        rewards = metrics.pop("rewards", {})
+        info = row_info(metrics)
+        info["rewards"] = row_info(rewards)
         return info
 
-    # -- rendering ------------------------------------------------------------------------------
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
-            return None
-        if self._state is None:
-            raise RuntimeError("call reset() before render()")
-        if self._viewer is None:
-            self._viewer = LandingViewer(self.config, self.render_mode, self.metadata["render_fps"])
-        frame = self._viewer.draw(self._state.index(0), np.array(self._trail))
-        return frame if self.render_mode == "rgb_array" else None
-
-    def close(self):
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
-    def __getstate__(self):
-        d = self.__dict__.copy()
-        d["_viewer"] = None
-        return d
+    def _make_viewer(self):
+        return LandingViewer(self.config, self.render_mode, self.metadata["render_fps"])
 
 
-class LandingViewer:
+class LandingViewer(PygameCanvas):
     """pygame drawing (imported on first render): ground, true site (green), estimate with its 2 sigma
     band (orange), the vehicle (body, rotors, thrust direction) and its trail; the band turns red while
     ``h < 0``. ``rgb_array`` draws off-screen and needs no display."""
 
     def __init__(self, config: LandingConfig, mode: str, fps: int):
-        import pygame
-
-        self.pygame = pygame
+        super().__init__(config.render_size, mode, fps, "ClarityLanding-v0")
         self.config = config
         self.size = config.render_size
-        self.mode = mode
-        self.fps = fps
-        self.window = None
-        self.clock = None
         # view: x1 in [-x_view, x_view], x2 in [-0.05 span, 0.95 span]
         self.span = min(2.0 * config.x_limit, max(12.0, 1.2 * config.start[1]))
-        if mode == "human":
-            pygame.init()
-            pygame.display.init()
-            self.window = pygame.display.set_mode((self.size, self.size))
-            pygame.display.set_caption("ClarityLanding-v0")
-            self.clock = pygame.time.Clock()
 
     def _px(self, p):
         n, s = self.size, self.span
@@ -578,15 +498,4 @@ class LandingViewer:
             pg.draw.circle(surf, (60, 60, 200), p, max(2, n // 100))
         up = self._px((x[0] + 0.5 * half * s, x[1] + 0.5 * half * c))
         pg.draw.line(surf, (200, 40, 40), self._px(x[:2]), up, 2)
-        if self.mode == "human":
-            pg.event.pump()
-            self.window.blit(surf, (0, 0))
-            pg.display.flip()
-            self.clock.tick(self.fps)
-        return np.transpose(pg.surfarray.array3d(surf), (1, 0, 2))
-
-    def close(self):
-        if self.window is not None:
-            self.pygame.display.quit()
-            self.pygame.quit()
-            self.window = None
+        return self.present(surf)

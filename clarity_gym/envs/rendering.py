@@ -44,24 +44,49 @@ def target_edges(q_target: np.ndarray, size: int) -> np.ndarray:
     return edge
 
 
-class CoverageViewer:
-    """Draws frames; in ``human`` mode also shows them in a window."""
+class PygameCanvas:
+    """A ``size_x`` x ``size_y`` pygame surface per frame; in ``human`` mode also a window shown at ``fps``.
 
-    def __init__(self, size: int, mode: str, fps: int):
+    pygame is imported on construction (the first render); ``rgb_array`` needs no display.
+    """
+
+    def __init__(self, size, mode: str, fps: int, caption: str = "clarity_gym"):
         import pygame
 
         self.pygame = pygame
-        self.size = size
+        self.size_xy = (size, size) if isinstance(size, int) else tuple(size)
         self.mode = mode
         self.fps = fps
         self.window = None
         self.clock = None
         if mode == "human":
-            pygame.init()
             pygame.display.init()
-            self.window = pygame.display.set_mode((size, size))
-            pygame.display.set_caption("clarity_gym")
+            self.window = pygame.display.set_mode(self.size_xy)
+            pygame.display.set_caption(caption)
             self.clock = pygame.time.Clock()
+
+    def present(self, surf) -> np.ndarray:
+        """Show ``surf`` (``human``) and return it as an ``(H, W, 3)`` uint8 frame."""
+        pg = self.pygame
+        if self.window is not None:
+            pg.event.pump()
+            self.window.blit(surf, (0, 0))
+            pg.display.flip()
+            self.clock.tick(self.fps)
+        return np.transpose(pg.surfarray.array3d(surf), (1, 0, 2))
+
+    def close(self):
+        if self.window is not None:
+            self.pygame.display.quit()
+            self.window = None
+
+
+class CoverageViewer(PygameCanvas):
+    """Heat-map of the clarity map with target outlines, robot, footprint and trail."""
+
+    def __init__(self, size: int, mode: str, fps: int):
+        super().__init__(size, mode, fps, "ClarityCoverage")
+        self.size = size
 
     def draw(self, grid, q, q_target, x, radius, trail) -> np.ndarray:
         pg = self.pygame
@@ -86,15 +111,4 @@ class CoverageViewer:
         if len(x) >= 3:  # heading
             tip = px(x[:2] + 0.06 * (x_hi - x_lo) * np.array([np.cos(x[2]), np.sin(x[2])]))
             pg.draw.line(surf, (255, 60, 60), c, tip, 2)
-        if self.mode == "human":
-            pg.event.pump()
-            self.window.blit(surf, (0, 0))
-            pg.display.flip()
-            self.clock.tick(self.fps)
-        return np.transpose(pg.surfarray.array3d(surf), (1, 0, 2))
-
-    def close(self):
-        if self.window is not None:
-            self.pygame.display.quit()
-            self.pygame.quit()
-            self.window = None
+        return self.present(surf)
