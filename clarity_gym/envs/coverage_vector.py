@@ -120,7 +120,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
         if isinstance(config, CoverageConfig):
             base, extra = config, {}
         else:
-            base, extra = ClarityCoverageEnv.default_config, dict(config or {})
+            base, extra = CoverageConfig(), dict(config or {})
         self.config = from_overrides(CoverageConfig, base, {**extra, **overrides}, where=self.env_id)
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
