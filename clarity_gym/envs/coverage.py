@@ -10,15 +10,15 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..config import check_choice, check_number, check_pair, from_overrides
+from ..config import check_choice, check_number, check_pair
 from ..dynamics import DubinsBoat, SingleIntegrator
 from ..grid import Grid, update_clarity_map
 from ..sensing import ConstantNoise, DiskFootprint, GaussianFootprint
 from ..targets import TARGETS, make_target
+from .base import ModelEnv, row_info
 
 __all__ = ["CoverageConfig", "CoverageModel", "CoverageState", "ClarityCoverageEnv", "obs_maps", "coverage_metrics"]
 
@@ -436,7 +436,7 @@ from .coverage_obs import EgoObservation  # noqa: E402  (needs the classes above
 OBS_TYPES["ego"] = EgoObservation
 
 
-class ClarityCoverageEnv(gym.Env):
+class ClarityCoverageEnv(ModelEnv):
     """Cover a region to a target clarity with a mobile sensor (Agrawal & Panagou, Fig. 2).
 
     ## Description
@@ -479,93 +479,19 @@ class ClarityCoverageEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
     env_id = "ClarityCoverage-v0"
-    default_config = CoverageConfig()
+    config_cls = CoverageConfig
+    model_cls = CoverageModel
+    space_keys = SPACE_KEYS
 
-    def __init__(self, render_mode: str | None = None, config: CoverageConfig | dict | None = None, **overrides):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if isinstance(config, CoverageConfig):
-            base, extra = config, {}
-        else:
-            base, extra = self.default_config, dict(config or {})
-        self.config = from_overrides(CoverageConfig, base, {**extra, **overrides}, where=self.env_id)
-        self.render_mode = render_mode
-        self._build()
-        self._state: CoverageState | None = None
-        self._trail: list = []
-        self._viewer = None
-
-    def _build(self):
-        self.model = CoverageModel(self.config)
-        self.observation_space = self.model.observation_space()
-        self.action_space = self.model.action_space()
-
-    # -- gym API --------------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        if options:
-            bad = sorted(SPACE_KEYS & set(options))
-            if bad:
-                raise ValueError(f"reset options cannot change {bad}: they fix the spaces; pass them to gym.make")
-            self.config = from_overrides(CoverageConfig, self.config, options, where=self.env_id)
-            self._build()
-        self._state = self.model.reset(self.np_random, 1)
-        self._trail = [self._state.x[0, :2].copy()]
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), self._info(None)
-
-    def step(self, action):
-        if self._state is None:
-            raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}: {action!r}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {action!r}")
-        self._state, reward, term, trunc, metrics = self.model.step(self._state, a[None])
-        self._trail.append(self._state.x[0, :2].copy())
-        if len(self._trail) > self.config.trail_length + 1:
-            del self._trail[0]
-        r = float(reward[0])
-        info = self._info(metrics, r)
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), r, bool(term[0]), bool(trunc[0]), info
-
-    def _obs(self):
-        obs = self.model.observe(self._state)
-        return {k: v[0] for k, v in obs.items()} if isinstance(obs, dict) else obs[0]
-
-    def _info(self, metrics, reward: float = 0.0):
-        m = self.model.metrics(self._state) if metrics is None else metrics
-        info = {k: float(v[0]) for k, v in m.items()}
+    def _info(self, metrics, reward, terminated):
+        info = row_info(metrics)
         info["rewards"] = {"deficit_decrease": reward}
         return info
 
-    # -- rendering ------------------------------------------------------------------------------
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
-            return None
-        if self._state is None:
-            raise RuntimeError("call reset() before render()")
+    def _make_viewer(self):
         from .rendering import CoverageViewer
 
-        if self._viewer is None:
-            self._viewer = CoverageViewer(self.config.render_size, self.render_mode, self.metadata["render_fps"])
-        s = self._state.index(0)
-        frame = self._viewer.draw(
-            self.model.grid, s.q, s.q_target, s.x, self.config.footprint_radius, np.array(self._trail)
-        )
-        return frame if self.render_mode == "rgb_array" else None
+        return CoverageViewer(self.config.render_size, self.render_mode, self.metadata["render_fps"])
 
-    def close(self):
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
-    def __getstate__(self):
-        d = self.__dict__.copy()
-        d["_viewer"] = None
-        return d
+    def _draw(self, viewer, state, trail):
+        return viewer.draw(self.model.grid, state.q, state.q_target, state.x, self.config.footprint_radius, trail)
