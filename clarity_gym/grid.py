@@ -79,6 +79,15 @@ class Grid:
             cache[device] = tuple(torch.as_tensor(a, dtype=torch.float64, device=device) for a in self._axes)
         return cache[device]
 
+    def _centers_on(self, device):
+        """:meth:`centers` as a float64 torch tensor on ``device`` (cached per device)."""
+        cache = self.__dict__.setdefault("_centers_cache", {})
+        if device not in cache:
+            import torch
+
+            cache[device] = torch.as_tensor(self._centers.copy(), dtype=torch.float64, device=device)
+        return cache[device]
+
     def centers(self) -> np.ndarray:
         """Cell centres, shape ``(nx, ny, 2)``."""
         return self._centers.copy()
@@ -119,7 +128,7 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
     B = q.shape[0]
     Q_is_map = getattr(Q, "ndim", 0) == q.ndim
     if (wx, wy) == grid.shape:  # non-local sensor: every cell
-        c = grid._centers if xp is np else xp.as_tensor(grid._centers, dtype=q.dtype, device=q.device)
+        c = grid._centers if xp is np else grid._centers_on(q.device)
         gamma = sensor.information_rate(x[:, None, None, :], c[None])
         seen = gamma > 0
         return xp.where(seen, clarity_step(q, gamma, Q, dt), out)
@@ -130,9 +139,8 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
         i0 = min(max(int(math.floor((float(pos[0, 0]) - r - x_lo) / dx - 0.5)), 0), grid.shape[0] - wx)
         j0 = min(max(int(math.floor((float(pos[0, 1]) - r - y_lo) / dy - 0.5)), 0), grid.shape[1] - wy)
         win = (slice(None), slice(i0, i0 + wx), slice(j0, j0 + wy))
-        pts = grid._centers[None, i0 : i0 + wx, j0 : j0 + wy]
-        if xp is not np:
-            pts = xp.as_tensor(pts, dtype=q.dtype, device=q.device)
+        centers = grid._centers if xp is np else grid._centers_on(q.device)
+        pts = centers[None, i0 : i0 + wx, j0 : j0 + wy]
     else:
         i0 = xp.clip(to_index((pos[:, 0] - r - x_lo) / dx - 0.5), 0, grid.shape[0] - wx)
         j0 = xp.clip(to_index((pos[:, 1] - r - y_lo) / dy - 0.5), 0, grid.shape[1] - wy)
