@@ -43,7 +43,7 @@ class HJBPolicy(Policy):
         controls_per_axis: int = 3,
         cache: bool = True,
         cache_dir=None,
-        progress: bool = True,
+        progress: bool | None = None,
     ):
         super().__init__(observation_space, action_space, config)
         if not isinstance(config, PerceiveConfig):

@@ -24,8 +24,8 @@ class ValueFunction:
     ``values[k]`` is ``V`` at time-to-go ``times_to_go[k]`` (ascending from 0, where ``V = q``, to
     ``horizon``), shaped ``(n_x, n_q)`` over the grid's state and clarity nodes; ``best_controls[k]`` is
     the index into ``problem.control_set()`` that attained the max in the step that produced it.
-    Queries interpolate linearly in time, state and clarity (never extrapolating: states are clamped to
-    the box, headings wrap).
+    Queries interpolate with the solver's scheme in state and clarity and linearly in time (never
+    extrapolating: states are clamped to the box, headings wrap).
     """
 
     def __init__(self, problem, grid: OracleGrid, horizon: float, dt: float, times_to_go, values, best_controls, info=None):
@@ -75,7 +75,8 @@ class ValueFunction:
     def value(self, t, x, q):
         """``V(t, x, q)`` for states ``x (..., n)``, clarities ``q (...)`` and times ``t`` (scalar or ``(...)``).
 
-        Returns the type of ``x`` (numpy array or torch tensor).
+        Interpolates with the solver's scheme (cubic in state and clarity, clamped to the bracketing
+        nodes' range, or multilinear) and linearly in time. Returns the type of ``x`` (numpy or torch).
         """
         is_torch = isinstance(x, torch.Tensor)
         xt, qt = _as_tensor(x), _as_tensor(q)
@@ -84,16 +85,34 @@ class ValueFunction:
         xt = xt.expand(*batch, xt.shape[-1]).reshape(-1, xt.shape[-1])
         qt = qt.expand(batch).reshape(-1)
         g = self.grid
-        idx, w = g.stencil(g.project(xt), "linear")  # (P, 2^n)
-        qi, qa = g.q_stencil(qt)
+        cubic = self.info.get("interpolation", "linear") == "cubic"
+        xp = g.project(xt)
+        lin_idx, lin_w = g.stencil(xp, "linear")  # (P, 2^n)
+        idx, w = g.stencil(xp, "cubic") if cubic else (lin_idx, lin_w)
+        if cubic:
+            qi, qw, br = g.q_stencil_cubic(qt)
+        else:
+            q0, qa = g.q_stencil(qt)
+            qi, qw, br = torch.stack([q0, q0 + 1], -1), torch.stack([1.0 - qa, qa], -1), None
         k, b = self._time_index(tt)
         flat = self.values.reshape(-1, g.q_points)
 
+        def in_q(rows):  # rows (P, j) -> V at (node, q) for each of the j state nodes: (P, j)
+            vals = flat[rows[:, :, None], qi[:, None, :]].double()  # (P, j, kq)
+            v = (vals * qw[:, None, :]).sum(-1)
+            if br is not None:
+                lo = vals.gather(2, br[:, None, :1].expand(-1, rows.shape[1], 1))[..., 0]
+                hi = vals.gather(2, br[:, None, 1:].expand(-1, rows.shape[1], 1))[..., 0]
+                v = torch.maximum(torch.minimum(v, torch.maximum(lo, hi)), torch.minimum(lo, hi))
+            return v
+
         def at(kk):
-            rows = kk[:, None] * g.n_states + idx
-            lo = flat[rows, qi[:, None]].double()
-            hi = flat[rows, qi[:, None] + 1].double()
-            return (w * torch.lerp(lo, hi, qa[:, None])).sum(-1)
+            off = kk[:, None] * g.n_states
+            v = (w * in_q(off + idx)).sum(-1)
+            if cubic:
+                corners = in_q(off + lin_idx)
+                v = torch.maximum(torch.minimum(v, corners.max(-1).values), corners.min(-1).values)
+            return v
 
         v = ((1.0 - b) * at(k) + b * at(k + 1)).reshape(batch)
         return v if is_torch else v.numpy()
@@ -106,22 +125,38 @@ class ValueFunction:
     def min_perceivable_q0(self, q_star: float, t: float = 0.0) -> np.ndarray:
         """Smallest initial clarity from which ``q*`` is perceivable, per state node ``(*state_shape)``.
 
-        ``V`` is non-decreasing in ``q``, so this is where ``V(t, x, .)`` crosses ``q*`` (linear between
-        clarity nodes); 0 where even ``q = 0`` suffices, NaN where not even ``q = 1`` does.
+        ``V`` is non-decreasing in ``q``, so this is where ``V(t, x, .)`` (interpolated in ``q`` as in
+        :meth:`value`) crosses ``q*``, found by bisection; 0 where even ``q = 0`` suffices, NaN where not
+        even ``q = 1`` does.
         """
         _check_q_star(q_star)
-        V = self.snapshot(t).reshape(self.grid.n_states, -1)
+        V = torch.as_tensor(self.snapshot(t).reshape(self.grid.n_states, -1))
         ok = V >= q_star
-        first = np.argmax(ok, axis=1)
-        out = np.full(len(V), np.nan)
-        rows = np.flatnonzero(ok.any(1))
-        j = first[rows]
-        out[rows[j == 0]] = 0.0
-        r, j = rows[j > 0], j[j > 0]
-        v0, v1 = V[r, j - 1], V[r, j]
-        frac = np.clip((q_star - v0) / np.maximum(v1 - v0, 1e-300), 0.0, 1.0)
-        out[r] = (j - 1 + frac) * self.grid.q_spacing
-        return out.reshape(self.grid.state_shape)
+        out = torch.full((len(V),), float("nan"), dtype=torch.float64)
+        out[ok[:, 0]] = 0.0
+        rows = torch.nonzero(ok.any(1) & ~ok[:, 0]).reshape(-1)
+        if len(rows):
+            j = ok[rows].to(torch.int8).argmax(1)  # first node at or above q*
+            dq = self.grid.q_spacing
+            lo, hi = (j - 1).double() * dq, j.double() * dq
+            Vr = V[rows]
+            for _ in range(50):  # bisection to ~1e-16 of the clarity spacing
+                mid = 0.5 * (lo + hi)
+                above = self._interp_q(Vr, mid) >= q_star
+                hi, lo = torch.where(above, mid, hi), torch.where(above, lo, mid)
+            out[rows] = hi
+        return out.reshape(self.grid.state_shape).numpy()
+
+    def _interp_q(self, rows: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        """Interpolate value rows ``(R, n_q)`` at clarities ``q (R,)`` with the solver's scheme in ``q``."""
+        if self.info.get("interpolation", "linear") == "cubic":
+            qi, qw, br = self.grid.q_stencil_cubic(q)
+            vals = rows.gather(1, qi)
+            v = (vals * qw).sum(-1)
+            lo, hi = vals.gather(1, br[:, :1])[:, 0], vals.gather(1, br[:, 1:])[:, 0]
+            return torch.maximum(torch.minimum(v, torch.maximum(lo, hi)), torch.minimum(lo, hi))
+        i0, a = self.grid.q_stencil(q)
+        return torch.lerp(rows.gather(1, i0[:, None])[:, 0], rows.gather(1, i0[:, None] + 1)[:, 0], a)
 
     def optimal_control(self, t, x, q, step: float | None = None):
         """The optimal control of eq. hjb_u, ``argmax_u dV/dx f(x, u)``, by a one-step lookahead.

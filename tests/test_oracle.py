@@ -1,0 +1,253 @@
+"""The perceivability oracle: analytic cases, bounds, monotonicity, refinement, the closed loop, bad
+input and the cache (small grids; the converged numbers are in scripts/bench_oracle.py)."""
+
+import math
+import shutil
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import clarity_gym  # noqa: F401
+from clarity_gym.clarity import closed_form_clarity
+from clarity_gym.dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
+from clarity_gym.envs.perceive import PerceiveConfig
+from clarity_gym.oracle import OracleGrid, PerceivabilityProblem, SolverSettings, solve, solve_params
+from clarity_gym.oracle import cache as oracle_cache
+from clarity_gym.sensing import RegionSensor
+
+BOX = ((-3.0, 3.0), (-3.0, 3.0))
+FAST = SolverSettings(dt=0.1, progress=False)
+
+
+def si_problem(sensor=None, Q=0.001, **kw):
+    return PerceivabilityProblem(SingleIntegrator(2.0, "box", OceanCurrent()), sensor or RegionSensor(), Q, **kw)
+
+
+@pytest.fixture(scope="module")
+def fig3_small():
+    """The Fig. 3 single-integrator task on a small grid (float64)."""
+    cfg = PerceiveConfig()
+    vf = solve(cfg.make_problem(), cfg.oracle_grid((31, 31), 21), 10.0,
+               SolverSettings(dt=0.1, dtype="float64", progress=False), cache=False)
+    return cfg, vf
+
+
+# ------------------------------------------------------------------------------ analytic cases
+@pytest.mark.parametrize("interpolation", ["cubic", "linear"])
+def test_no_sensing_gives_pure_decay(interpolation):
+    """C = 0 everywhere: V(0, x, q0) = q0 / (1 + Q q0 T)."""
+    Q, T = 0.05, 6.0
+    p = si_problem(RegionSensor(gain=0.0), Q=Q)
+    vf = solve(p, OracleGrid((9, 9), BOX, 21), T, SolverSettings(dt=0.25, dtype="float64", interpolation=interpolation,
+                                                                 progress=False), cache=False)
+    q = np.linspace(0, 1, 21)
+    ref = q / (1 + Q * q * T)
+    tol = 1e-5 if interpolation == "cubic" else 3e-3
+    np.testing.assert_allclose(vf.snapshot(0.0), np.broadcast_to(ref, (9, 9, 21)), atol=tol)
+    # off-node query in q and x
+    np.testing.assert_allclose(vf.value(0.0, np.array([0.37, -1.1]), 0.33), 0.33 / (1 + Q * 0.33 * T), atol=tol)
+
+
+def test_sensing_everywhere_gives_closed_form():
+    """C = 1 everywhere: V equals the paper's closed form (eq. closed_form_clarity) after T, at every t."""
+    p = si_problem(RegionSensor((-10.0, -10.0), (10.0, 10.0)))
+    vf = solve(p, OracleGrid((5, 5), BOX, 41), 10.0, SolverSettings(dt=0.1, dtype="float64", progress=False), cache=False)
+    q = np.linspace(0, 1, 41)
+    for t in (0.0, 4.0, 10.0):
+        ref = closed_form_clarity(10.0 - t, q, 1.0, 1.0, 0.001) if t < 10 else q
+        np.testing.assert_allclose(vf.snapshot(t)[2, 2], ref, atol=2e-4)
+
+
+# ------------------------------------------------------------------------------ bounds and shape
+def test_bounds_and_monotone_in_q(fig3_small):
+    """decay-only value <= V <= sensing-everywhere value, and V is non-decreasing in q."""
+    _, vf = fig3_small
+    q = np.linspace(0, 1, 21)
+    for t in (0.0, 5.0):
+        V = vf.snapshot(t)
+        upper = closed_form_clarity(10.0 - t, q, 1.0, 1.0, 0.001)
+        lower = q / (1 + 0.001 * q * (10.0 - t))
+        assert np.all(V <= upper + 1e-9)
+        assert np.all(V >= lower - 1e-9)
+        assert np.all(np.diff(V, axis=-1) >= -1e-12)
+    # the region itself must help: strictly above pure decay from inside the square at q0 = 0
+    assert vf.value(0.0, np.array([0.0, 1.2]), 0.0) > 0.5
+
+
+def test_terminal_condition_and_snapshots(fig3_small):
+    _, vf = fig3_small
+    assert vf.times_to_go[0] == 0 and math.isclose(float(vf.times_to_go[-1]), 10.0)
+    np.testing.assert_allclose(vf.snapshot(10.0), np.broadcast_to(np.linspace(0, 1, 21), (31, 31, 21)), atol=1e-12)
+    assert vf.best_controls.shape == vf.values.shape
+
+
+def test_domain_and_min_q0_consistent(fig3_small):
+    """min_perceivable_q0 is where V(0, x, .) crosses q*; the domain is {V >= q*}."""
+    _, vf = fig3_small
+    V = vf.snapshot(0.0)
+    q_star = float(np.median(V[..., 0]))  # perceivable from q0 = 0 at about half the states
+    D = vf.perceivability_domain(q_star)
+    q_min = vf.min_perceivable_q0(q_star)
+    assert D.shape == V.shape and np.array_equal(D, V >= q_star)
+    assert np.array_equal(q_min == 0.0, D[..., 0])
+    pos = q_min > 0
+    assert pos.any() and not np.isnan(q_min).any()
+    for i, j in np.argwhere(pos)[:5]:  # at the crossing V is q*
+        x = np.array([vf.grid.axis(0)[i], vf.grid.axis(1)[j]])
+        assert vf.value(0.0, x, q_min[i, j]) == pytest.approx(q_star, abs=1e-9)
+        assert vf.value(0.0, x, q_min[i, j] - 1e-3) < q_star
+    # not even q0 = 1 reaches a q* above the clarity left after pure decay... from anywhere: NaN
+    unreachable = float(V[..., -1].max()) + 1e-4
+    assert np.isnan(vf.min_perceivable_q0(min(unreachable, 1.0))).all()
+
+
+# ------------------------------------------------------------------------------ refinement
+def test_refinement_changes_value_little():
+    """Doubling the grid resolution and halving the time step changes V at sample points by < 0.02
+    (the stated tolerance of these small grids; scripts/bench_oracle.py reports converged differences)."""
+    cfg = PerceiveConfig()
+    p = cfg.make_problem()
+    pts = np.array([[-2.0, -2.0], [0.0, 0.0], [2.0, 2.0], [-2.0, 2.0]])
+    qs = np.array([0.0, 0.0, 0.3, 0.5])
+    coarse = solve(p, cfg.oracle_grid((21, 21), 11), 10.0, SolverSettings(dt=0.2, progress=False), cache=False)
+    fine = solve(p, cfg.oracle_grid((41, 41), 21), 10.0, SolverSettings(dt=0.1, progress=False), cache=False)
+    diff = np.abs(coarse.value(0.0, pts, qs) - fine.value(0.0, pts, qs))
+    assert diff.max() < 0.02, diff
+
+
+# ------------------------------------------------------------------------------ Dubins, periodic heading
+def test_dubins_heading_is_periodic():
+    cfg = PerceiveConfig(dynamics="dubins")
+    vf = solve(cfg.make_problem(), cfg.oracle_grid((13, 13, 12), 11), 4.0, SolverSettings(dt=0.2, progress=False), cache=False)
+    x = np.array([[-1.0, 0.5, math.pi - 1e-9], [-1.0, 0.5, -math.pi]])
+    v = vf.value(0.0, x, np.array([0.3, 0.3]))
+    assert v[0] == pytest.approx(v[1], abs=1e-6)
+    x2 = np.array([[-1.0, 0.5, 0.3], [-1.0, 0.5, 0.3 + 2 * math.pi]])
+    v2 = vf.value(0.0, x2, np.array([0.3, 0.3]))
+    assert v2[0] == pytest.approx(v2[1], abs=1e-6)
+    with pytest.raises(ValueError, match="periodic"):
+        solve(cfg.make_problem(), OracleGrid((5, 5, 6), (*BOX, (-math.pi, math.pi)), 5), 1.0, FAST, cache=False)
+
+
+# ------------------------------------------------------------------------------ closed loop
+def _closed_loop(env, pol):
+    obs, info = env.reset(seed=0)
+    done = False
+    while not done:
+        action, _ = pol.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc
+    return info
+
+
+def test_hjb_policy_closed_loop_is_certified(tmp_path):
+    """Single integrator: the HJB policy's closed-loop q(T) in the env is >= V(0, x0, q0) - 0.01 (the
+    value is a lower bound the policy realises, up to discretisation) and <= the sensing-everywhere bound."""
+    from agents import make_policy
+
+    env = gym.make("ClarityPerceive-v0")
+    pol = make_policy("hjb", env, state_shape=(41, 41), q_points=11, settings=FAST, cache_dir=tmp_path)
+    info = _closed_loop(env, pol)
+    cfg = env.unwrapped.config
+    v0 = float(pol.value_function.value(0.0, np.array(cfg.start), cfg.q0))
+    upper = float(closed_form_clarity(cfg.horizon, cfg.q0, cfg.C, cfg.R, cfg.Q))
+    assert v0 - 0.01 <= info["q"] <= upper
+    assert info["q"] > 0.7 and info["is_success"]  # the paper: the single integrator perceives q* = 0.7
+
+
+def test_hjb_policy_dubins_closed_loop_gains_clarity(tmp_path):
+    """Dubins boat on a coarse grid: the policy loops through the square (well above doing nothing:
+    q stays 0) and stays below the upper bound. Heading diffusion of coarse grids makes V optimistic
+    for this vehicle, so no lower-bound claim is made here (see scripts/fig3_perceive.py)."""
+    from agents import make_policy
+
+    env = gym.make("ClarityPerceiveDubins-v0")
+    pol = make_policy("hjb", env, state_shape=(25, 25, 16), q_points=11, settings=SolverSettings(dt=0.2, progress=False),
+                      cache_dir=tmp_path)
+    info = _closed_loop(env, pol)
+    cfg = env.unwrapped.config
+    assert 0.3 < info["q"] <= float(closed_form_clarity(cfg.horizon, cfg.q0, cfg.C, cfg.R, cfg.Q))
+
+
+# ------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize(
+    "shape, bounds",
+    [((5, 5), ((-3, 3), (2, 2))), ((5, 5), ((3, -3), (-3, 3))), ((5, 1), BOX), ((5, 5), ((-3, 3),)),
+     ((5, 5), ((-3, float("nan")), (-3, 3)))],
+)
+def test_bad_grid_raises(shape, bounds):
+    with pytest.raises(ValueError, match="grid"):
+        OracleGrid(shape, bounds, 11)
+
+
+@pytest.mark.parametrize("horizon", [0.0, -1.0, float("inf"), float("nan")])
+def test_bad_horizon_raises(horizon):
+    with pytest.raises(ValueError, match="horizon"):
+        solve(si_problem(), OracleGrid((5, 5), BOX, 5), horizon, FAST, cache=False)
+
+
+@pytest.mark.parametrize("q_star", [-0.1, 1.5, float("nan")])
+def test_bad_q_star_raises(fig3_small, q_star):
+    _, vf = fig3_small
+    with pytest.raises(ValueError, match="q_star"):
+        vf.perceivability_domain(q_star)
+    with pytest.raises(ValueError, match="q_star"):
+        vf.min_perceivable_q0(q_star)
+
+
+def test_bad_settings_and_problem_raise():
+    with pytest.raises(ValueError, match="dt"):
+        SolverSettings(dt=0.0)
+    with pytest.raises(ValueError, match="interpolation"):
+        SolverSettings(interpolation="quintic")
+    with pytest.raises(ValueError, match="Q"):
+        si_problem(Q=-1.0)
+    with pytest.raises(ValueError, match="controls"):
+        si_problem(controls=[[5.0, 0.0]])  # outside |u_i| <= 2
+    with pytest.raises(ValueError, match="grid has 2"):
+        solve(PerceivabilityProblem(DubinsBoat(flow=OceanCurrent()), RegionSensor()), OracleGrid((5, 5), BOX, 5), 1.0, FAST,
+              cache=False)
+
+
+# ------------------------------------------------------------------------------ cache and determinism
+def test_cache_reuses_only_identical_parameters(tmp_path):
+    grid = OracleGrid((11, 11), BOX, 11)
+    a = solve(si_problem(), grid, 2.0, FAST, cache_dir=tmp_path)
+    assert a.info["cached"] is False
+    b = solve(si_problem(), grid, 2.0, FAST, cache_dir=tmp_path)
+    assert b.info["cached"] is True
+    assert torch.equal(a.values, b.values)
+    # any parameter change means a fresh solve: Q, the sensor, the horizon, the grid, the numerics
+    variants = [
+        (si_problem(Q=0.002), grid, 2.0, FAST),
+        (si_problem(RegionSensor((-1.0, 0.5), (1.0, 3.0))), grid, 2.0, FAST),
+        (si_problem(), grid, 2.5, FAST),
+        (si_problem(), OracleGrid((11, 11), BOX, 13), 2.0, FAST),
+        (si_problem(), grid, 2.0, SolverSettings(dt=0.05, progress=False)),
+        (si_problem(), grid, 2.0, SolverSettings(dt=0.1, interpolation="linear", progress=False)),
+        (PerceivabilityProblem(SingleIntegrator(2.0, "box", OceanCurrent(shear=2.0)), RegionSensor()), grid, 2.0, FAST),
+    ]
+    for args in variants:
+        assert solve(*args, cache_dir=tmp_path).info["cached"] is False
+    # a file stored for other parameters, even under this key's name, is never returned
+    p_a = solve_params(si_problem(), grid, 2.0, FAST)
+    p_b = solve_params(si_problem(Q=0.002), grid, 2.0, FAST)
+    shutil.copy(oracle_cache.cache_path(p_b, tmp_path), oracle_cache.cache_path(p_a, tmp_path))
+    assert oracle_cache.load_cached(p_a, tmp_path) is None
+    assert solve(si_problem(), grid, 2.0, FAST, cache_dir=tmp_path).info["cached"] is False
+
+
+def test_cache_dir_from_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("CLARITY_GYM_CACHE", str(tmp_path / "c"))
+    assert oracle_cache.default_cache_dir() == tmp_path / "c" / "oracle"
+    solve(si_problem(), OracleGrid((5, 5), BOX, 5), 1.0, FAST)
+    assert len(list((tmp_path / "c" / "oracle").glob("*.pt"))) == 1
+
+
+def test_solve_is_deterministic():
+    grid = OracleGrid((15, 15), BOX, 11)
+    a = solve(si_problem(), grid, 3.0, FAST, cache=False)
+    b = solve(si_problem(), grid, 3.0, FAST, cache=False)
+    assert torch.equal(a.values, b.values) and torch.equal(a.best_controls, b.best_controls)
