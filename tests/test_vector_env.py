@@ -300,30 +300,46 @@ def test_torch_backend_matches_numpy(device, mode):
 
 
 # ----------------------------------------------------------------------------------------- SB3
-def test_sb3_adapter_matches_dummy_vec_env_of_single_envs():
-    """Same observations, rewards, dones, infos and terminal observations as SB3's own DummyVecEnv."""
+@pytest.mark.parametrize("device", [None, "cpu"])
+def test_sb3_adapter_matches_dummy_vec_env_of_single_envs(device):
+    """Same observations, rewards, dones, infos and terminal observations as SB3's own DummyVecEnv
+    (numpy backend bitwise; the torch backend's tensors arrive as numpy arrays, equal to rounding)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from clarity_gym.sb3 import make_sb3_vec_env
 
     kw = dict(horizon=0.8, start="random", target="random")  # reset infos differ between episodes
-    ours = make_sb3_vec_env(ID, num_envs=3, dtype="float64", **kw)
+    ours = make_sb3_vec_env(ID, num_envs=3, dtype="float64", device=device, **kw)
     ref = DummyVecEnv([lambda: gym.make(ID, **kw) for _ in range(3)])
+    exact = device is None
+
+    def same(a, b, path):
+        if isinstance(a, dict):
+            assert isinstance(b, dict) and set(a) == set(b), (path, a.keys(), b.keys())
+            for k in a:
+                same(a[k], b[k], f"{path}/{k}")
+        elif isinstance(a, list):
+            assert isinstance(b, list) and len(a) == len(b), path
+            for i, (x, y) in enumerate(zip(a, b)):
+                same(x, y, f"{path}[{i}]")
+        else:
+            assert type(a) is type(b), (path, type(a), type(b))  # SB3 infos hold Python floats and bools
+            assert_same(a, b, path, exact=exact, tol=1e-6)
+
     ours.seed(4)
     ref.seed(4)
-    assert_same(ours.reset(), ref.reset())
-    assert_same(ours.reset_infos, ref.reset_infos)
+    same(ours.reset(), ref.reset(), "reset")
+    same(ours.reset_infos, ref.reset_infos, "reset infos")
     rng = np.random.default_rng(1)
     done_seen = 0
     for t in range(20):
         a = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
         (o1, r1, d1, i1), (o2, r2, d2, i2) = ours.step(a), ref.step(a)
-        assert_same(o1, o2, f"obs {t}")
-        assert_same(r1, r2, f"reward {t}")
-        assert_same(d1, d2, f"dones {t}")
-        for x, y in zip(i1, i2):
-            assert_same(x, y, f"info {t}")
-        assert_same(ours.reset_infos, ref.reset_infos, f"reset infos {t}")
+        same(o1, o2, f"obs {t}")
+        same(r1, r2, f"reward {t}")
+        same(d1, d2, f"dones {t}")
+        same(i1, i2, f"infos {t}")  # with terminal_observation where an episode ended
+        same(ours.reset_infos, ref.reset_infos, f"reset infos {t}")
         done_seen += int(d1.sum())
     assert done_seen == 3 * 2  # 8-step episodes: every env ended twice, terminal observations compared
 
