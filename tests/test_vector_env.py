@@ -142,6 +142,20 @@ def test_seeding_per_env_and_determinism():
     assert not np.array_equal(a2["state"], oa["state"])
 
 
+def test_pickled_mid_episode_clone_continues_identically():
+    import pickle
+
+    vec = gym.make_vec(ID, num_envs=3, start="random", target="random", horizon=0.4)
+    vec.reset(seed=0)
+    vec.step(np.zeros((3, 2)))
+    clone = pickle.loads(pickle.dumps(vec))
+    rng = np.random.default_rng(0)
+    for _ in range(6):  # across an autoreset: the clone's generators continue too
+        a = rng.uniform(-1, 1, (3, 2))
+        for x, y in zip(vec.step(a), clone.step(a)):
+            assert_same(x, y)
+
+
 def test_reset_mask_resets_only_marked_envs():
     vec = ClarityCoverageVectorEnv(3, start="random", dtype="float64")
     obs0, _ = vec.reset(seed=0)
