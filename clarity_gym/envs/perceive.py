@@ -13,14 +13,15 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from ..clarity import clarity_step
-from ..config import check_choice, check_number, check_pair, from_overrides
+from ..config import check_choice, check_number, check_pair
 from ..dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
 from ..sensing import ConstantNoise, RegionSensor
+from .base import ModelEnv, row_info
+from .rendering import PygameCanvas
 
 __all__ = ["PerceiveConfig", "PerceiveModel", "PerceiveState", "ClarityPerceiveEnv"]
 
@@ -224,7 +225,7 @@ class PerceiveModel:
         }
 
 
-class ClarityPerceiveEnv(gym.Env):
+class ClarityPerceiveEnv(ModelEnv):
     """Reach a target clarity ``q*`` of a quantity only measurable inside a current-swept square
     (Agrawal & Panagou, Fig. 3).
 
@@ -269,104 +270,34 @@ class ClarityPerceiveEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
     env_id = "ClarityPerceive-v0"
-    default_config = PerceiveConfig()
+    config_cls = PerceiveConfig
+    model_cls = PerceiveModel
+    space_keys = SPACE_KEYS
 
-    def __init__(self, render_mode: str | None = None, config: PerceiveConfig | dict | None = None, **overrides):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if isinstance(config, PerceiveConfig):
-            base, extra = config, {}
-        else:
-            base, extra = self.default_config, dict(config or {})
-        self.config = from_overrides(PerceiveConfig, base, {**extra, **overrides}, where=self.env_id)
-        self.render_mode = render_mode
-        self._build()
-        self._state: PerceiveState | None = None
-        self._trail: list = []
-        self._viewer = None
-
-    def _build(self):
-        self.model = PerceiveModel(self.config)
-        self.observation_space = self.model.observation_space()
-        self.action_space = self.model.action_space()
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        if options:
-            bad = sorted(SPACE_KEYS & set(options))
-            if bad:
-                raise ValueError(f"reset options cannot change {bad}: they fix the spaces; pass them to gym.make")
-            self.config = from_overrides(PerceiveConfig, self.config, options, where=self.env_id)
-            self._build()
-        self._state = self.model.reset(self.np_random, 1)
-        self._trail = [self._state.x[0].copy()]
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), self._info(self.model.metrics(self._state), 0.0, False)
-
-    def step(self, action):
-        if self._state is None:
-            raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}: {action!r}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {action!r}")
-        self._state, reward, term, trunc, metrics = self.model.step(self._state, a[None])
-        self._trail.append(self._state.x[0].copy())
-        r = float(reward[0])
-        info = self._info(metrics, r, bool(term[0]))
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), r, bool(term[0]), bool(trunc[0]), info
-
-    def _obs(self):
-        return {k: v[0] for k, v in self.model.observe(self._state).items()}
+    def _trail_point(self):
+        return self._state.x[0].copy()
 
     def _info(self, metrics, reward: float, done: bool):
-        info = {k: (bool(v[0]) if v.dtype == bool else float(v[0])) for k, v in metrics.items()}
+        info = row_info(metrics)
         info["rewards"] = {"clarity_gain" if self.config.reward == "gain" else "terminal_clarity": reward}
         if done:
             info["is_success"] = bool(metrics["reached"][0])
         return info
 
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
-            return None
-        if self._state is None:
-            raise RuntimeError("call reset() before render()")
-        if self._viewer is None:
-            self._viewer = _PerceiveViewer(self.config, self.render_mode, self.metadata["render_fps"])
-        frame = self._viewer.draw(self._state.index(0), np.array(self._trail))
-        return frame if self.render_mode == "rgb_array" else None
-
-    def close(self):
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
-    def __getstate__(self):
-        d = self.__dict__.copy()
-        d["_viewer"] = None
-        return d
+    def _make_viewer(self):
+        return _PerceiveViewer(self.config, self.render_mode, self.metadata["render_fps"])
 
 
-class _PerceiveViewer:
+class _PerceiveViewer(PygameCanvas):
     """pygame drawing of the domain, the sensing square, the current, the trail and a clarity bar."""
 
     def __init__(self, config: PerceiveConfig, mode: str, fps: int):
-        import pygame  # lazy: the env works without a display
-
-        self.pg, self.cfg, self.mode, self.fps = pygame, config, mode, fps
         self.size = int(config.render_size)
         self.bar = max(12, self.size // 16)
         width = self.size + self.bar
-        if mode == "human":  # rgb_array frames need no display (and no audio) at all
-            pygame.display.init()
-            self.screen = pygame.display.set_mode((width, self.size))
-            self.clock = pygame.time.Clock()
-        self.surface = pygame.Surface((width, self.size))
+        super().__init__((width, self.size), mode, fps, "ClarityPerceive")
+        self.pg, self.cfg = self.pygame, config
+        self.surface = self.pygame.Surface((width, self.size))
 
     def _px(self, p):
         (x0, x1), (y0, y1) = self.cfg.bounds
@@ -397,14 +328,4 @@ class _PerceiveViewer:
         pg.draw.rect(s, (40, 140, 60), pg.Rect(self.size, self.size - h, self.bar, h))
         ys = self.size - int(round(cfg.q_star * self.size))
         pg.draw.line(s, (200, 30, 30), (self.size, ys), (self.size + self.bar, ys), 2)
-        if self.mode == "human":
-            pg.event.pump()
-            self.screen.blit(s, (0, 0))
-            pg.display.flip()
-            self.clock.tick(self.fps)
-            return None
-        return np.transpose(np.array(pg.surfarray.pixels3d(s)), (1, 0, 2)).copy()
-
-    def close(self):
-        if self.mode == "human":
-            self.pg.display.quit()
+        return self.present(s)
