@@ -24,10 +24,10 @@ def test_ego_is_registered_and_bad_obs_type_is_named():
 @pytest.mark.parametrize(
     "kwargs, w, pool, n_pos",
     [
-        ({}, 2 * 8 + 1, 64, 2),  # 50 x 50 cells of 0.02 m: r = ceil(0.15 / 0.02) = 8
-        ({"grid_shape": (32, 32)}, 2 * 5 + 1, 64, 2),  # 0.03125 m cells: r = ceil(4.8) = 5
-        ({"grid_shape": (6, 5)}, 2 * 1 + 1, 6 * 5, 2),  # pooling never exceeds the grid
-        ({"dynamics": "dubins"}, 17, 64, 4),  # + cos, sin of the heading
+        ({}, 2 * 10 + 1, 256, 2),  # 50 x 50 cells of 0.02 m: r = ceil(0.2 / 0.02) = 10; 16 x 16 blocks
+        ({"grid_shape": (32, 32)}, 2 * 7 + 1, 256, 2),  # 0.03125 m cells: r = ceil(6.4) = 7
+        ({"grid_shape": (6, 5)}, 2 * 2 + 1, 6 * 5, 2),  # r = ceil(0.2 / (1/6)) = 2; pooling never exceeds the grid
+        ({"dynamics": "dubins"}, 21, 256, 4),  # + cos, sin of the heading
     ],
 )
 def test_ego_space_is_exact(kwargs, w, pool, n_pos):
@@ -83,7 +83,7 @@ def test_ego_values_match_the_maps():
     pooled = deficit.reshape(2, px, 32 // px, py, 32 // py).mean((2, 4))
     np.testing.assert_allclose(obs["global_deficit"].reshape(2, px, py), pooled, rtol=1e-5)
     np.testing.assert_allclose(
-        obs["global_target"].reshape(2, px, py), qt.reshape(2, px, 4, py, 4).mean((2, 4)), rtol=1e-5
+        obs["global_target"].reshape(2, px, py), qt.reshape(2, px, 32 // px, py, 32 // py).mean((2, 4)), rtol=1e-5
     )
     np.testing.assert_allclose(obs["position"], [[0.0, 0.0], [-0.98, 0.98]], atol=1e-6)
     # the mean of the pooled deficit is the env's mean deficit (blocks of equal size)
@@ -95,10 +95,17 @@ def test_uneven_pooling_blocks_are_cell_means():
     model = CoverageModel(cfg)
     qt = np.arange(90, dtype=float).reshape(1, 10, 9) / 90
     obs = model.observe(_state(model, [[0.3, 0.3]], np.zeros((1, 10, 9)), qt))
-    ex = np.round(np.linspace(0, 10, 9)).astype(int)
-    ey = np.round(np.linspace(0, 9, 9)).astype(int)
-    expect = np.array([[qt[0, ex[i] : ex[i + 1], ey[j] : ey[j + 1]].mean() for j in range(8)] for i in range(8)])
-    np.testing.assert_allclose(obs["global_target"].reshape(8, 8), expect, rtol=1e-6)
+    # the grid (10 x 9) is smaller than the pooled shape: one block per cell, the map itself
+    np.testing.assert_allclose(obs["global_target"].reshape(10, 9), qt[0], rtol=1e-6)
+    cfg = CoverageConfig(grid_shape=(40, 37), obs_type="ego")
+    model = CoverageModel(cfg)
+    qt = np.arange(40 * 37, dtype=float).reshape(1, 40, 37) / (40 * 37)
+    obs = model.observe(_state(model, [[0.3, 0.3]], np.zeros((1, 40, 37)), qt))
+    ex = np.round(np.linspace(0, 40, 17)).astype(int)
+    ey = np.round(np.linspace(0, 37, 17)).astype(int)
+    assert len(set(np.diff(ey))) == 2  # uneven blocks of 2 and 3 cells
+    expect = np.array([[qt[0, ex[i] : ex[i + 1], ey[j] : ey[j + 1]].mean() for j in range(16)] for i in range(16)])
+    np.testing.assert_allclose(obs["global_target"].reshape(16, 16), expect, rtol=1e-6)
 
 
 def test_ego_from_dict_equals_the_env_ego_observation():

@@ -12,8 +12,8 @@ driven from the ``dict`` observation, see :func:`ego_from_dict`):
 | `global_deficit` | `Box(0, 1, (px * py,))`            | the deficit map average-pooled to ``px x py`` blocks |
 | `global_target`  | `Box(0, 1, (px * py,))`            | the target map ``q_T`` pooled likewise (where clarity will be needed again as it decays) |
 
-Arrays are flattened in C order of ``[ix, iy]``. ``w = 2 r + 1`` with ``r = ceil(1.5 * footprint_radius /
-cell width)`` cells; pooling to ``(8, 8)`` blocks (fewer when the grid is smaller), blocks split the cells as
+Arrays are flattened in C order of ``[ix, iy]``. ``w = 2 r + 1`` with ``r = ceil(2 * footprint_radius /
+cell width)`` cells; pooling to ``(16, 16)`` blocks (fewer when the grid is smaller), blocks split the cells as
 evenly as ``round(linspace)`` allows. numpy arrays or torch tensors (the model's backend).
 """
 
@@ -27,9 +27,9 @@ from gymnasium import spaces
 __all__ = ["EgoObservation", "ego_from_dict", "ego_layout"]
 
 #: Pooled global map shape (at most the grid shape).
-POOL_SHAPE = (8, 8)
+POOL_SHAPE = (16, 16)
 #: Half-width of the local window, in footprint radii.
-LOCAL_REACH = 1.5
+LOCAL_REACH = 2.0
 
 
 def ego_layout(config) -> tuple[int, tuple[int, int]]:
