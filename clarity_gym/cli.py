@@ -11,6 +11,7 @@ import sys
 COMMANDS = [
     "clarity_gym.commands.demo",
     "clarity_gym.commands.evaluate",
+    "clarity_gym.commands.perceive",
     "clarity_gym.commands.train",
 ]
 

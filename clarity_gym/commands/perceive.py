@@ -1,0 +1,148 @@
+"""``clarity-gym perceive``: solve the perceivability oracle (eq. HJB) for a ClarityPerceive task, print
+V(0, x0, q0), the perceivability domain and the closed loop of the HJB-optimal policy; write a PNG of
+the minimum perceivable initial clarity and an ``.npz`` of the value at t = 0."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+VEHICLES = {"single_integrator": "ClarityPerceive-v0", "dubins": "ClarityPerceiveDubins-v0"}
+
+
+def add_parser(sub):
+    p = sub.add_parser("perceive", help="perceivability oracle (HJB): domain, V(0, x0, q0), HJB closed loop")
+    p.add_argument("--vehicle", choices=sorted(VEHICLES), default="single_integrator")
+    p.add_argument("--q-star", type=float, default=None, help="target clarity (default: the env's, 0.7)")
+    p.add_argument("--grid", default=None, help="state nodes, e.g. 101x101 or 41x41x24 (default per vehicle)")
+    p.add_argument("--q-points", type=int, default=None, help="clarity nodes (default per vehicle)")
+    p.add_argument("--dt", type=float, default=0.05, help="solver time step, s (default: %(default)s)")
+    p.add_argument("--interpolation", choices=["cubic", "linear"], default="cubic")
+    p.add_argument("--controls-per-axis", type=int, default=3, help="control grid per axis (default: %(default)s)")
+    p.add_argument("--cache-dir", type=Path, default=None, help="oracle cache (default: $CLARITY_GYM_CACHE or ~/.cache/clarity_gym)")
+    p.add_argument("--no-cache", action="store_true", help="always solve, store nothing")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=8")
+    p.add_argument("--out", type=Path, default=Path("outputs/perceive"), help="output folder (default: %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def parse_kv(items) -> dict:
+    """``["horizon=8", "start=(0,1)"]`` -> ``{"horizon": 8, "start": (0, 1)}`` (Python literals, else strings)."""
+    import ast
+
+    out = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"expected KEY=VALUE, got {item!r}")
+        try:
+            out[key] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            out[key] = text
+    return out
+
+
+def parse_grid(text):
+    if text is None:
+        return None
+    try:
+        return tuple(int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--grid must look like 101x101 or 41x41x24, got {text!r}") from None
+
+
+def solve_task(env, state_shape=None, q_points=None, settings=None, controls_per_axis=3, cache=True, cache_dir=None,
+               progress=None):
+    """The oracle's value function for a ClarityPerceive env's task (cached)."""
+    from ..oracle import solve
+
+    cfg = env.unwrapped.config
+    return solve(cfg.make_problem(controls_per_axis), cfg.oracle_grid(state_shape, q_points), cfg.horizon, settings,
+                 cache=cache, cache_dir=cache_dir, progress=progress)
+
+
+def rollout(env, policy, seed: int = 0) -> dict:
+    """One episode; returns ``t``, ``x`` (states), ``q`` (clarity) along it and the final ``info``."""
+    import numpy as np
+
+    obs, info = env.reset(seed=seed)
+    policy.reset()
+    ts, xs, qs = [0.0], [env.unwrapped._state.x[0].copy()], [info["q"]]
+    done = False
+    while not done:
+        action, _ = policy.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc
+        ts.append(info["t"])
+        xs.append(env.unwrapped._state.x[0].copy())
+        qs.append(info["q"])
+    return {"t": np.array(ts), "x": np.array(xs), "q": np.array(qs), "info": info}
+
+
+def run(args) -> int:
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    import gymnasium as gym
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import clarity_gym  # noqa: F401
+    from agents.hjb import HJBPolicy
+
+    from ..oracle import SolverSettings
+
+    try:
+        overrides = parse_kv(args.env_kwargs)
+        if args.q_star is not None:
+            overrides["q_star"] = args.q_star
+        env = gym.make(VEHICLES[args.vehicle], **overrides)
+        settings = SolverSettings(dt=args.dt, interpolation=args.interpolation, progress=not args.no_progress)
+        shape = parse_grid(args.grid)
+        t0 = time.perf_counter()
+        vf = solve_task(env, shape, args.q_points, settings, args.controls_per_axis, not args.no_cache, args.cache_dir)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    wall = time.perf_counter() - t0
+    cfg = env.unwrapped.config
+    x0 = np.array(cfg.start + ((cfg.heading,) if cfg.dynamics == "dubins" else ()))
+    v0 = float(vf.value(0.0, x0, cfg.q0))
+    src = "cache" if vf.info.get("cached") else f"solved in {vf.info['solve_time']:.1f} s"
+    print(f"{VEHICLES[args.vehicle]}: grid {vf.grid.shape}, {vf.info['n_steps']} steps of {vf.dt:.3g} s, "
+          f"{vf.info['n_controls']} controls, {vf.info['interpolation']} ({src}; {wall:.1f} s wall)")
+    print(f"  V(0, x0={tuple(round(float(v), 3) for v in x0)}, q0={cfg.q0}) = {v0:.4f}  ->  q* = {cfg.q_star} "
+          f"{'perceivable' if v0 >= cfg.q_star else 'NOT perceivable'}")
+    q_min = vf.min_perceivable_q0(cfg.q_star)
+    dom = vf.perceivability_domain(cfg.q_star)
+    print(f"  perceivability domain D({cfg.q_star}, {cfg.horizon:g} s): {dom.mean():.1%} of (x, q0) nodes; "
+          f"from q0 = {cfg.q0}: {np.mean(q_min <= cfg.q0):.1%} of states; "
+          f"min perceivable q0 over states: {np.nanmin(q_min):.3f} .. {np.nanmax(q_min):.3f}"
+          + (f" ({np.isnan(q_min).mean():.1%} of states: none)" if np.isnan(q_min).any() else ""))
+    pol = HJBPolicy.from_env(env, value_function=vf)
+    roll = rollout(env, pol)
+    qT = roll["q"][-1]
+    print(f"  HJB closed loop in the env: q(T) = {qT:.4f} ({'reached' if qT >= cfg.q_star else 'missed'} q*)")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(args.out / f"value_{args.vehicle}.npz", V0=vf.snapshot(0.0), q_min=q_min,
+                        axes=np.array([vf.grid.axis(i) for i in range(2)]), trajectory=roll["x"], clarity=roll["q"])
+    fig, ax = plt.subplots(figsize=(5.2, 4.4))
+    qm = q_min if q_min.ndim == 2 else np.nanmax(q_min, axis=2)  # Dubins: worst heading
+    ext = [*cfg.bounds[0], *cfg.bounds[1]]
+    im = ax.imshow(qm.T, origin="lower", extent=ext, vmin=0, vmax=1, cmap="viridis")
+    fig.colorbar(im, ax=ax, label="min perceivable $q_0$" + (" (worst heading)" if q_min.ndim == 3 else ""))
+    lo, hi = cfg.region_low, cfg.region_high
+    ax.add_patch(plt.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="lime", lw=2))
+    ax.plot(roll["x"][:, 0], roll["x"][:, 1], color="tab:orange", lw=1.5)
+    ax.set(title=f"D(q*={cfg.q_star}, T={cfg.horizon:g} s), {args.vehicle}", xlabel="$x_1$", ylabel="$x_2$")
+    fig.tight_layout()
+    path = args.out / f"domain_{args.vehicle}.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    print(f"wrote {path}")
+    return 0
