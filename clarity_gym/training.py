@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ALGOS", "TrainResult", "load_hyperparams", "make_train_env", "train", "HYPERPARAMS_PATH"]
+__all__ = ["ALGOS", "TrainResult", "export_for_acting", "load_hyperparams", "make_train_env", "train", "HYPERPARAMS_PATH"]
 
 HYPERPARAMS_PATH = Path(__file__).with_name("hyperparams.toml")
 #: Keys of a hyper-parameter table that are not keyword arguments of the SB3 algorithm.
@@ -200,3 +200,56 @@ def train(
     (out / "train.json").write_text(json.dumps(info, indent=2, default=str))
     venv.close()
     return TrainResult(path, out, int(model.num_timesteps), wall, interrupted, list(getattr(bar, "returns", [])), model)
+
+
+def export_for_acting(src: Path | str, dst: Path | str, algo: str = "ppo") -> Path:
+    """A small copy of a saved model that acts exactly like it: the optimizer state is dropped and the
+    critic (PPO's value network, SAC's Q networks) zeroed, so the zip compresses to about the actor's size.
+
+    ``predict`` of the copy equals the original's bit for bit; continuing training from it restarts the
+    critic. Returns ``dst``.
+    """
+    import collections
+
+    import torch
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
+    model = _algo_class(algo).load(src, device="cpu")
+    critic = ("mlp_extractor.value_net.", "value_net.") if algo == "ppo" else ("critic.", "critic_target.")
+    with torch.no_grad():
+        for name, p in model.policy.named_parameters():
+            if name.startswith(critic):
+                p.zero_()
+        for name, b in model.policy.named_buffers():
+            if name.startswith(critic) and b.is_floating_point():
+                b.zero_()
+    for obj in (model.policy, getattr(model, "actor", None), getattr(model, "critic", None)):
+        opt = getattr(obj, "optimizer", None)
+        if opt is not None:
+            opt.state = collections.defaultdict(dict)
+    if getattr(model, "ent_coef_optimizer", None) is not None:
+        model.ent_coef_optimizer.state = collections.defaultdict(dict)
+    for attr in ("replay_buffer", "_last_obs", "_last_original_obs", "_last_episode_starts", "rollout_buffer"):
+        if hasattr(model, attr):
+            setattr(model, attr, None)
+    dst = Path(dst)
+    dst = dst if dst.suffix == ".zip" else dst.with_suffix(".zip")
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    model.save(dst)
+    _deflate(dst)
+    return dst
+
+
+def _deflate(path: Path) -> None:
+    """Re-write a zip (SB3 stores its members uncompressed) with every member deflated."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        members = [(info, z.read(info)) for info in z.infolist()]
+    tmp = path.with_name(path.name + ".tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=9) as z:
+        for info, data in members:
+            info.compress_type = zipfile.ZIP_DEFLATED
+            z.writestr(info, data)
+    tmp.replace(path)

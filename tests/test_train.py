@@ -131,3 +131,17 @@ def test_other_envs_train_and_evaluate(tmp_path, env_id, algo, capsys):
          "--no-progress", "--out", str(tmp_path / "eval")]
     )  # fmt: skip
     assert rc == 0 and f"{algo}:{r.model_path}" in capsys.readouterr().out
+
+
+def test_export_for_acting_is_smaller_and_acts_the_same(trained, tmp_path):
+    from clarity_gym.training import export_for_acting
+
+    slim = export_for_acting(trained.model_path, tmp_path / "slim.zip")
+    assert slim.stat().st_size < 0.6 * trained.model_path.stat().st_size
+    env = gym.make("ClarityCoverageDecay-v0")
+    full, small = make_policy(f"ppo:{trained.model_path}", env), make_policy(f"ppo:{slim}", env)
+    obs, _ = env.reset(seed=2)
+    for _ in range(15):
+        a, _ = full.predict(obs)
+        np.testing.assert_array_equal(small.predict(obs)[0], a)
+        obs, *_ = env.step(a)

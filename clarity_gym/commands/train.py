@@ -36,19 +36,22 @@ def add_parser(sub):
         "--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=20"
     )
     p.add_argument("--checkpoint-every", type=int, default=250_000, help="env steps between checkpoints")
-    p.add_argument("--save-to", type=Path, default=None, help="also copy the final model.zip here")
+    p.add_argument(
+        "--save-to",
+        type=Path,
+        default=None,
+        help="also write a small copy for acting (optimizer dropped, critic zeroed; same actions) here",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import shutil
-
     import gymnasium as gym
 
     import clarity_gym  # noqa: F401
     from clarity_gym.evaluation import parse_env_kwargs
-    from clarity_gym.training import train
+    from clarity_gym.training import export_for_acting, train
 
     if args.env not in gym.registry:
         print(f"error: unknown env id {args.env!r}; registered: {sorted(clarity_gym.ENV_IDS)}", file=sys.stderr)
@@ -79,9 +82,8 @@ def run(args) -> int:
         print(f"mean episode return: first rollout {result.episode_returns[0]:.4g}, last {result.episode_returns[-1]:.4g}")
     print(f"wrote {result.model_path}")
     if args.save_to is not None:
-        args.save_to.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(result.model_path, args.save_to)
-        print(f"wrote {args.save_to}")
+        slim = export_for_acting(result.model_path, args.save_to, args.algo)
+        print(f"wrote {slim} ({slim.stat().st_size / 1e6:.2f} MB, for acting)")
     if result.interrupted:
         print("interrupted: the saved model is the one at the interruption", file=sys.stderr)
         return 130
