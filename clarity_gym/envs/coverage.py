@@ -461,6 +461,9 @@ class ClarityCoverageEnv(ModelEnv):
     Maps are flat so SB3's policies and ``check_env`` take them as they are; ``obs_maps(obs, grid_shape)``
     reshapes them to ``(nx, ny)``.
 
+    ``obs_type="ego"`` (for learning): the deficit in a window around the robot, the deficit and target
+    maps pooled to 16 x 16 blocks and the scaled position; see :mod:`clarity_gym.envs.coverage_obs`.
+
     ## Reward
     The per-step decrease of the mean clarity deficit ``D = mean_p max(q_T(p) - q(p), 0)``; an episode's
     return is ``D_0 - D_T``. ``info["rewards"]`` holds the terms; ``info`` also has ``mean_deficit``,
