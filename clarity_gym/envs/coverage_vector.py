@@ -149,7 +149,14 @@ class ClarityCoverageVectorEnv(VectorEnv):
         self._seeds: list[int | None] = [None] * self.num_envs
         self._chunks: list[CoverageState] | None = None
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
-        if render_mode is not None:  # ring buffer of the last trail_length + 1 positions of every env
+        self._init_render()
+
+    def _init_render(self):
+        """Render state: a ring buffer of the last ``trail_length + 1`` positions of every env."""
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        if self.render_mode is not None:
             self._trail = np.zeros((self.config.trail_length + 1, self.num_envs, 2))
             self._trail_at = 0
             self._trail_count = np.zeros(self.num_envs, dtype=np.int64)
@@ -247,6 +254,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
             self.config = from_overrides(CoverageConfig, self.config, options, where=self.env_id)
             self.model = CoverageModel(self.config, device=self.model.device, dtype=self.model.dtype)
             self._build_configs()
+            self._init_render()  # trail_length / render_size may have changed
         self._seed(seed)
         if mask is None:
             idx = np.arange(self.num_envs)
