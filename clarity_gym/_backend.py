@@ -59,3 +59,16 @@ def arange_like(n, like):
 
         return torch.arange(n, device=like.device)
     return np.arange(n)
+
+
+def indicator(cond, value: float, like):
+    """``value`` where ``cond`` else 0, in the float dtype (and device) of ``like``.
+
+    ``torch.where(cond, 1.0, 0.0)`` would give the default dtype (float32) whatever ``like`` is.
+    """
+    if type(cond).__module__.startswith("torch"):
+        import torch
+
+        dtype = like.dtype if getattr(like, "is_floating_point", lambda: False)() else torch.get_default_dtype()
+        return cond.to(dtype) * value
+    return np.where(cond, float(value), 0.0)

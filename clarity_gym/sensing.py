@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ._backend import clamp_min, namespace
+from ._backend import clamp_min, indicator, namespace
 
 __all__ = [
     "NoiseModel",
@@ -118,8 +118,8 @@ class DiskFootprint(Sensor):
         return self.radius
 
     def C(self, x, p):
-        xp = namespace(x, p)
-        return xp.where(_sqdist(x, p) <= self.radius**2, self.gain, 0.0)
+        d2 = _sqdist(x, p)
+        return indicator(d2 <= self.radius**2, self.gain, d2)
 
 
 @dataclass(frozen=True)
@@ -146,9 +146,9 @@ class CameraCone(Sensor):
         return self.max_altitude * math.tan(self.half_angle)
 
     def C(self, x, p):
-        xp = namespace(x, p)
         r = x[..., self.altitude_index] * math.tan(self.half_angle)
-        return xp.where((_sqdist(x, p) <= r * r) & (r >= 0), self.gain, 0.0)
+        d2 = _sqdist(x, p)
+        return indicator((d2 <= r * r) & (r >= 0), self.gain, d2)
 
 
 @dataclass(frozen=True)
@@ -174,8 +174,7 @@ class RegionSensor(Sensor):
         )
 
     def C(self, x, p=None):
-        xp = namespace(x)
-        c = xp.where(self.inside(x), self.gain, 0.0)
+        c = indicator(self.inside(x), self.gain, x)
         if p is None:
             return c
         return c + 0.0 * p[..., 0]

@@ -188,3 +188,15 @@ def test_clarity_map_and_metrics():
         ClarityMap(grid, q=0.1, q_target=1.5)
     with pytest.raises(ValueError, match="Q"):
         ClarityMap(grid, q=0.1, q_target=0.5, Q=-1.0)
+
+
+@pytest.mark.parametrize("sensor", [DiskFootprint(0.1, gain=0.7), CameraCone(0.5, gain=0.7), RegionSensor((0, 0), (1, 1), gain=0.7), GaussianFootprint(0.1, gain=0.7)])
+def test_sensors_keep_the_dtype_of_torch_inputs(sensor):
+    torch = pytest.importorskip("torch")
+    x = np.array([[0.5, 0.5, 1.0], [0.3, 0.9, 0.2]])
+    p = np.array([[0.55, 0.5], [0.31, 0.88]])
+    ref = sensor.information_rate(x, p)
+    for dtype in (torch.float64, torch.float32):
+        out = sensor.information_rate(torch.tensor(x, dtype=dtype), torch.tensor(p, dtype=dtype))
+        assert out.dtype == dtype
+        np.testing.assert_allclose(out.numpy(), ref, rtol=1e-15 if dtype == torch.float64 else 1e-6)
