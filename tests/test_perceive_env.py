@@ -146,3 +146,35 @@ def test_config_builds_the_oracle_problem():
     g = cfg.oracle_grid()
     assert g.state_shape == (41, 41, 24) and g.q_points == 21 and g.periodic == (2,)
     assert PerceiveConfig().oracle_grid().state_shape == (101, 101)
+
+
+def test_perceive_command_end_to_end(tmp_path, capsys):
+    from clarity_gym.cli import main
+
+    args = ["perceive", "--grid", "21x21", "--q-points", "11", "--dt", "0.2", "--cache-dir", str(tmp_path / "c"),
+            "--out", str(tmp_path / "o"), "--no-progress", "--q-star", "0.75"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "V(0, x0=(-2.0, -2.0), q0=0.0)" in out and "HJB closed loop" in out and "q* = 0.75" in out
+    assert (tmp_path / "o" / "domain_single_integrator.png").stat().st_size > 5_000
+    data = np.load(tmp_path / "o" / "value_single_integrator.npz")
+    assert data["V0"].shape == (21, 21, 11) and data["clarity"].shape == (201,)
+    assert main(args) == 0 and "cache" in capsys.readouterr().out  # second run loads the solve
+    assert main(["perceive", "--grid", "21x21x5", "--no-progress", "--no-cache"]) == 2  # grid does not fit
+
+
+def test_fig3_script_small(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "fig3_perceive.py"
+    spec = importlib.util.spec_from_file_location("fig3_perceive", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.main(["--si-grid", "21x21", "--si-q-points", "11", "--dubins-grid", "13x13x8", "--dubins-q-points", "6",
+                    "--dt", "0.2", "--no-cache", "--no-progress", "--out", str(tmp_path / "fig3.png")])
+    assert (tmp_path / "fig3.png").stat().st_size > 20_000
+    assert set(res) == {"single integrator", "Dubins boat"}
+    for r in res.values():
+        assert 0.0 < r["qT"] < 1.0 and 0.0 < r["v0"] < 1.0
+    assert "closed-loop q(T)" in capsys.readouterr().out

@@ -33,7 +33,7 @@ from ..clarity import clarity_step
 from . import cache as _cache
 from .grid import OracleGrid
 from .problem import PerceivabilityProblem
-from .value import ValueFunction
+from .value import ValueFunction, _threads
 
 __all__ = ["SolverSettings", "solve", "solve_params"]
 
@@ -50,7 +50,9 @@ class SolverSettings:
     first order). ``snapshot_dt``: keep ``V`` every this many seconds of
     time-to-go (rounded to whole steps; the terminal and initial values are always kept).
     ``dtype``: ``"float32"`` or ``"float64"``. ``device``: a torch device (``None``: CUDA if available).
-    ``progress``: show a progress bar. ``device`` and ``progress`` do not change the result.
+    ``progress``: show a progress bar. ``threads``: torch intra-op threads for the solve (``None``:
+    torch's default; 1 can be faster on a loaded machine). ``device``, ``progress`` and ``threads`` do
+    not change the result.
     """
 
     dt: float = 0.05
@@ -59,6 +61,7 @@ class SolverSettings:
     dtype: str = "float32"
     device: str | None = None
     progress: bool = True
+    threads: int | None = None
 
     def __post_init__(self):
         for key in ("dt", "snapshot_dt"):
@@ -67,6 +70,8 @@ class SolverSettings:
                 raise ValueError(f"solver setting {key!r} must be a positive finite number, got {v!r}")
         if self.interpolation not in ("cubic", "linear"):
             raise ValueError(f"solver setting 'interpolation' must be 'cubic' or 'linear', got {self.interpolation!r}")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
+            raise ValueError(f"solver setting 'threads' must be a positive integer or None, got {self.threads!r}")
         if self.dtype not in _DTYPES:
             raise ValueError(f"solver setting 'dtype' must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
 
@@ -75,6 +80,7 @@ class SolverSettings:
         d = asdict(self)
         d.pop("device")
         d.pop("progress")
+        d.pop("threads")
         return {k: (repr(float(v)) if isinstance(v, float) else v) for k, v in d.items()}
 
     def torch_device(self) -> torch.device:
@@ -186,6 +192,14 @@ def solve(
             vf.info["cached"] = True
             return vf
 
+    with _threads(settings.threads):
+        vf = _solve(problem, grid, horizon, settings, progress)
+    if cache:
+        _cache.store(params, vf.to_payload(), cache_dir)
+    return vf
+
+
+def _solve(problem, grid, horizon, settings, progress=None):
     device, dtype = settings.torch_device(), _DTYPES[settings.dtype]
     n_steps = max(1, math.ceil(horizon / settings.dt - 1e-9))
     dt = horizon / n_steps
@@ -239,6 +253,4 @@ def solve(
             "cached": False,
         },
     )
-    if cache:
-        _cache.store(params, vf.to_payload(), cache_dir)
     return vf

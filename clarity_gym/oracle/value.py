@@ -3,6 +3,8 @@ perceivable initial clarity, and the optimal control (eq. hjb_u), all first-clas
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch
 
@@ -10,6 +12,22 @@ from ..clarity import clarity_step
 from .grid import OracleGrid
 
 __all__ = ["ValueFunction"]
+
+
+@contextlib.contextmanager
+def _threads(n: int | None):
+    """Run torch ops with ``n`` intra-op threads (restored after). Small queries (a policy's few
+    candidate states) are dominated by per-op overhead, which extra threads only add to, badly so
+    on a loaded machine."""
+    old = torch.get_num_threads()
+    if n is None or n == old:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 def _as_tensor(a):
@@ -73,6 +91,12 @@ class ValueFunction:
 
     # -- queries ----------------------------------------------------------------------------------
     def value(self, t, x, q):
+        """``V(t, x, q)``; see :meth:`_value` (small batches run single-threaded)."""
+        n = int(np.prod(np.shape(q))) if np.ndim(q) else 1
+        with _threads(1 if max(n, int(np.prod(np.shape(x)[:-1]))) < 4096 else None):
+            return self._value(t, x, q)
+
+    def _value(self, t, x, q):
         """``V(t, x, q)`` for states ``x (..., n)``, clarities ``q (...)`` and times ``t`` (scalar or ``(...)``).
 
         Interpolates with the solver's scheme (cubic in state and clarity, clamped to the bracketing
@@ -159,6 +183,11 @@ class ValueFunction:
         return torch.lerp(rows.gather(1, i0[:, None])[:, 0], rows.gather(1, i0[:, None] + 1)[:, 0], a)
 
     def optimal_control(self, t, x, q, step: float | None = None):
+        """The optimal control of eq. hjb_u; see :meth:`_optimal_control` (small batches single-threaded)."""
+        with _threads(1 if int(np.prod(np.shape(x)[:-1])) * len(self._controls) < 4096 else None):
+            return self._optimal_control(t, x, q, step)
+
+    def _optimal_control(self, t, x, q, step: float | None = None):
         """The optimal control of eq. hjb_u, ``argmax_u dV/dx f(x, u)``, by a one-step lookahead.
 
         For each control ``u`` of the problem's set the robot and its clarity are advanced by ``step``
@@ -185,7 +214,7 @@ class ValueFunction:
         mid = self.grid.project(dyn.step(X.clone(), Uu, 0.5 * hh))
         gamma = self.problem.information_rate(mid)
         q_next = clarity_step(qt.repeat(n_u), gamma, float(self.problem.Q), hh[:, 0])
-        v = self.value((tt + h).repeat(n_u), foot, q_next).reshape(n_u, B)
+        v = self._value((tt + h).repeat(n_u), foot, q_next).reshape(n_u, B)
         u = U[v.argmax(0)].numpy()
         return u[0] if single else u
 
