@@ -18,7 +18,7 @@ from clarity_gym.oracle import cache as oracle_cache
 from clarity_gym.sensing import RegionSensor
 
 BOX = ((-3.0, 3.0), (-3.0, 3.0))
-FAST = SolverSettings(dt=0.1, progress=False)
+FAST = SolverSettings(dt=0.1, progress=False, threads=1)
 
 
 def si_problem(sensor=None, Q=0.001, **kw):
@@ -30,7 +30,7 @@ def fig3_small():
     """The Fig. 3 single-integrator task on a small grid (float64)."""
     cfg = PerceiveConfig()
     vf = solve(cfg.make_problem(), cfg.oracle_grid((31, 31), 21), 10.0,
-               SolverSettings(dt=0.1, dtype="float64", progress=False), cache=False)
+               SolverSettings(dt=0.1, dtype="float64", progress=False, threads=1), cache=False)
     return cfg, vf
 
 
@@ -41,7 +41,7 @@ def test_no_sensing_gives_pure_decay(interpolation):
     Q, T = 0.05, 6.0
     p = si_problem(RegionSensor(gain=0.0), Q=Q)
     vf = solve(p, OracleGrid((9, 9), BOX, 21), T, SolverSettings(dt=0.25, dtype="float64", interpolation=interpolation,
-                                                                 progress=False), cache=False)
+                                                                 progress=False, threads=1), cache=False)
     q = np.linspace(0, 1, 21)
     ref = q / (1 + Q * q * T)
     tol = 1e-5 if interpolation == "cubic" else 3e-3
@@ -53,7 +53,7 @@ def test_no_sensing_gives_pure_decay(interpolation):
 def test_sensing_everywhere_gives_closed_form():
     """C = 1 everywhere: V equals the paper's closed form (eq. closed_form_clarity) after T, at every t."""
     p = si_problem(RegionSensor((-10.0, -10.0), (10.0, 10.0)))
-    vf = solve(p, OracleGrid((5, 5), BOX, 41), 10.0, SolverSettings(dt=0.1, dtype="float64", progress=False), cache=False)
+    vf = solve(p, OracleGrid((5, 5), BOX, 41), 10.0, SolverSettings(dt=0.1, dtype="float64", progress=False, threads=1), cache=False)
     q = np.linspace(0, 1, 41)
     for t in (0.0, 4.0, 10.0):
         ref = closed_form_clarity(10.0 - t, q, 1.0, 1.0, 0.001) if t < 10 else q
@@ -111,8 +111,8 @@ def test_refinement_changes_value_little():
     p = cfg.make_problem()
     pts = np.array([[-2.0, -2.0], [0.0, 0.0], [2.0, 2.0], [-2.0, 2.0]])
     qs = np.array([0.0, 0.0, 0.3, 0.5])
-    coarse = solve(p, cfg.oracle_grid((21, 21), 11), 10.0, SolverSettings(dt=0.2, progress=False), cache=False)
-    fine = solve(p, cfg.oracle_grid((41, 41), 21), 10.0, SolverSettings(dt=0.1, progress=False), cache=False)
+    coarse = solve(p, cfg.oracle_grid((21, 21), 11), 10.0, SolverSettings(dt=0.2, progress=False, threads=1), cache=False)
+    fine = solve(p, cfg.oracle_grid((41, 41), 21), 10.0, SolverSettings(dt=0.1, progress=False, threads=1), cache=False)
     diff = np.abs(coarse.value(0.0, pts, qs) - fine.value(0.0, pts, qs))
     assert diff.max() < 0.02, diff
 
@@ -120,7 +120,7 @@ def test_refinement_changes_value_little():
 # ------------------------------------------------------------------------------ Dubins, periodic heading
 def test_dubins_heading_is_periodic():
     cfg = PerceiveConfig(dynamics="dubins")
-    vf = solve(cfg.make_problem(), cfg.oracle_grid((13, 13, 12), 11), 4.0, SolverSettings(dt=0.2, progress=False), cache=False)
+    vf = solve(cfg.make_problem(), cfg.oracle_grid((13, 13, 12), 11), 4.0, SolverSettings(dt=0.2, progress=False, threads=1), cache=False)
     x = np.array([[-1.0, 0.5, math.pi - 1e-9], [-1.0, 0.5, -math.pi]])
     v = vf.value(0.0, x, np.array([0.3, 0.3]))
     assert v[0] == pytest.approx(v[1], abs=1e-6)
@@ -164,7 +164,7 @@ def test_hjb_policy_dubins_closed_loop_gains_clarity(tmp_path):
     from agents import make_policy
 
     env = gym.make("ClarityPerceiveDubins-v0")
-    pol = make_policy("hjb", env, state_shape=(25, 25, 16), q_points=11, settings=SolverSettings(dt=0.2, progress=False),
+    pol = make_policy("hjb", env, state_shape=(25, 25, 16), q_points=11, settings=SolverSettings(dt=0.2, progress=False, threads=1),
                       cache_dir=tmp_path)
     info = _closed_loop(env, pol)
     cfg = env.unwrapped.config
@@ -225,8 +225,8 @@ def test_cache_reuses_only_identical_parameters(tmp_path):
         (si_problem(RegionSensor((-1.0, 0.5), (1.0, 3.0))), grid, 2.0, FAST),
         (si_problem(), grid, 2.5, FAST),
         (si_problem(), OracleGrid((11, 11), BOX, 13), 2.0, FAST),
-        (si_problem(), grid, 2.0, SolverSettings(dt=0.05, progress=False)),
-        (si_problem(), grid, 2.0, SolverSettings(dt=0.1, interpolation="linear", progress=False)),
+        (si_problem(), grid, 2.0, SolverSettings(dt=0.05, progress=False, threads=1)),
+        (si_problem(), grid, 2.0, SolverSettings(dt=0.1, interpolation="linear", progress=False, threads=1)),
         (PerceivabilityProblem(SingleIntegrator(2.0, "box", OceanCurrent(shear=2.0)), RegionSensor()), grid, 2.0, FAST),
     ]
     for args in variants:

@@ -50,8 +50,9 @@ class SolverSettings:
     first order). ``snapshot_dt``: keep ``V`` every this many seconds of
     time-to-go (rounded to whole steps; the terminal and initial values are always kept).
     ``dtype``: ``"float32"`` or ``"float64"``. ``device``: a torch device (``None``: CUDA if available).
-    ``progress``: show a progress bar. ``threads``: torch intra-op threads for the solve (``None``:
-    torch's default; 1 can be faster on a loaded machine). ``device``, ``progress`` and ``threads`` do
+    ``progress``: show a progress bar. ``threads``: torch intra-op threads for the solve (default 1:
+    on a shared machine extra threads mostly wait on each other; ``None`` keeps torch's setting, for a
+    dedicated multi-core machine). ``device``, ``progress`` and ``threads`` do
     not change the result.
     """
 
@@ -61,7 +62,7 @@ class SolverSettings:
     dtype: str = "float32"
     device: str | None = None
     progress: bool = True
-    threads: int | None = None
+    threads: int | None = 1
 
     def __post_init__(self):
         for key in ("dt", "snapshot_dt"):
