@@ -251,3 +251,17 @@ def test_solve_is_deterministic():
     a = solve(si_problem(), grid, 3.0, FAST, cache=False)
     b = solve(si_problem(), grid, 3.0, FAST, cache=False)
     assert torch.equal(a.values, b.values) and torch.equal(a.best_controls, b.best_controls)
+
+
+def test_grouped_and_per_row_clarity_interpolation_agree(monkeypatch):
+    """The dense per-rate clarity interpolation (few distinct rates) equals the per-row stencils."""
+    from clarity_gym.oracle import solver
+
+    grid = OracleGrid((15, 15), BOX, 11)
+    for interpolation in ("cubic", "linear"):
+        s = SolverSettings(dt=0.1, dtype="float64", interpolation=interpolation, progress=False, threads=1)
+        grouped = solve(si_problem(), grid, 3.0, s, cache=False)
+        monkeypatch.setattr(solver, "MAX_RATE_GROUPS", 0)
+        rows = solve(si_problem(), grid, 3.0, s, cache=False)
+        monkeypatch.undo()
+        np.testing.assert_allclose(grouped.values.numpy(), rows.values.numpy(), atol=1e-12)

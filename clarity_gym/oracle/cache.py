@@ -19,7 +19,7 @@ import torch
 __all__ = ["default_cache_dir", "cache_key", "cache_path", "load_cached", "store"]
 
 #: Bump when the solver's numerics change, so older cached solves are not reused.
-SOLVER_VERSION = 1
+SOLVER_VERSION = 2
 
 
 def default_cache_dir() -> Path:

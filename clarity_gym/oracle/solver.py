@@ -125,13 +125,86 @@ def _complement(bracket):
     return torch.cat([first, second], -1)
 
 
+def _clamp_between(v, a, b):
+    return torch.maximum(torch.minimum(v, torch.maximum(a, b)), torch.minimum(a, b))
+
+
+#: Up to this many distinct information rates, the clarity interpolation is one dense matrix per rate.
+MAX_RATE_GROUPS = 16
+
+
+class _GroupedClarityInterp:
+    """``V(., q+)`` at every clarity node when ``gamma`` takes few values (e.g. a sensing region: 0 or
+    C^2/R): for each value the exact ``q+`` of every clarity node is the same, so the interpolation is a
+    dense ``(n_q, n_q)`` matrix; rows (control, state) with the most common rate use it in one matmul,
+    the other rates' rows are redone on their subset."""
+
+    def __init__(self, grid, gamma, inverse, Q, dt, order, dtype, device):
+        qn = torch.linspace(0.0, 1.0, grid.q_points, dtype=torch.float64, device=device)
+        counts = torch.bincount(inverse, minlength=len(gamma))
+        base = int(counts.argmax())
+        self.cubic = order == "cubic"
+        self.groups = []
+        for s in [base] + [s for s in range(len(gamma)) if s != base]:
+            q_next = clarity_step(qn, gamma[s], Q, dt)  # (n_q,), exact
+            M = torch.zeros(grid.q_points, grid.q_points, dtype=torch.float64, device=device)
+            if self.cubic:
+                i, w, br = grid.q_stencil_cubic(q_next)
+                M.scatter_add_(1, i, w)
+                lo, hi = i.gather(1, br[:, :1])[:, 0], i.gather(1, br[:, 1:])[:, 0]
+            else:
+                i0, a = grid.q_stencil(q_next)
+                M.scatter_add_(1, torch.stack([i0, i0 + 1], 1), torch.stack([1.0 - a, a], 1))
+                lo = hi = None
+            rows = None if s == base else torch.nonzero(inverse == s).reshape(-1)
+            self.groups.append((rows, M.T.to(dtype).contiguous(), lo, hi))
+
+    def _one(self, G, MT, lo, hi):
+        V = G @ MT
+        if self.cubic:  # V is non-decreasing in q, so the bracket is [value at lo, value at hi]
+            a, b = G.index_select(1, lo), G.index_select(1, hi)
+            V = torch.clamp(V, min=torch.minimum(a, b), max=b)
+        return V
+
+    def __call__(self, G):
+        rows, MT, lo, hi = self.groups[0]
+        V = self._one(G, MT, lo, hi)
+        for rows, MT, lo, hi in self.groups[1:]:
+            if len(rows):
+                V.index_copy_(0, rows, self._one(G.index_select(0, rows), MT, lo, hi))
+        return V
+
+
+class _RowClarityInterp:
+    """``V(., q+)`` with a stencil per (control, state, clarity node): any information rate field."""
+
+    def __init__(self, grid, gamma_rows, Q, dt, order, dtype, device):
+        qn = torch.linspace(0.0, 1.0, grid.q_points, dtype=torch.float64, device=device)
+        q_next = clarity_step(qn[None, :], gamma_rows[:, None], Q, dt)  # (rows, n_q), exact
+        self.cubic = order == "cubic"
+        if self.cubic:
+            i, a, br = grid.q_stencil_cubic(q_next)
+            order_idx = torch.cat([br, _complement(br)], -1)  # bracketing nodes first
+            i, a = i.gather(-1, order_idx), a.gather(-1, order_idx)
+        else:
+            i0, a = grid.q_stencil(q_next)
+            i, a = torch.stack([i0, i0 + 1], -1), torch.stack([1.0 - a, a], -1)
+        self.qi = i.movedim(-1, 0).contiguous()
+        self.qa = a.movedim(-1, 0).to(dtype).contiguous()
+
+    def __call__(self, G):
+        qi, qa = self.qi, self.qa
+        g = [G.gather(1, qi[k]) for k in range(len(qi))]
+        V = sum(qa[k] * g[k] for k in range(len(qi)))
+        return _clamp_between(V, g[0], g[1]) if self.cubic else V
+
+
 def _characteristics(problem, grid, dt, order, dtype, device):
-    """The sparse foot-interpolation matrix ``A``, the limiter cells and the ``q+`` stencils."""
+    """The sparse foot-interpolation matrix ``A``, the limiter cells and the clarity interpolation."""
     X = grid.nodes(torch.float64, device)  # (n_x, n)
     U = torch.as_tensor(problem.control_set(), dtype=torch.float64, device=device)  # (n_u, m)
-    n_u, n_x, n_q = len(U), len(X), grid.q_points
-    qn = torch.linspace(0.0, 1.0, n_q, dtype=torch.float64, device=device)
-    rows, cols, vals, cells, qi, qa = [], [], [], [], [], []
+    n_u, n_x = len(U), len(X)
+    rows, cols, vals, cells, gammas = [], [], [], [], []
     for k in range(n_u):
         u = U[k].expand(n_x, -1)
         foot = grid.project(problem.dynamics.step(X.clone(), u, dt))
@@ -141,18 +214,7 @@ def _characteristics(problem, grid, dt, order, dtype, device):
         cols.append(idx.reshape(-1))
         vals.append(w.reshape(-1))
         cells.append(grid.cell(foot))
-        gamma = problem.information_rate(mid)  # (n_x,)
-        q_next = clarity_step(qn[None, :], gamma[:, None], float(problem.Q), dt)  # (n_x, n_q), exact
-        if order == "cubic":
-            i, a, br = grid.q_stencil_cubic(q_next)
-            # put the bracketing nodes first: the clamp in the step uses stencil entries 0 and 1
-            order_idx = torch.cat([br, _complement(br)], -1)
-            i, a = i.gather(-1, order_idx), a.gather(-1, order_idx)
-        else:
-            i, a = grid.q_stencil(q_next)
-            i, a = torch.stack([i, i + 1], -1), torch.stack([1.0 - a, a], -1)
-        qi.append(i)
-        qa.append(a)
+        gammas.append(problem.information_rate(mid).to(torch.float64))  # (n_x,), sampled mid-step
     A = torch.sparse_coo_tensor(
         torch.stack([torch.cat(rows), torch.cat(cols)]), torch.cat(vals).to(dtype), (n_u * n_x, n_x),
         check_invariants=False,
@@ -160,9 +222,13 @@ def _characteristics(problem, grid, dt, order, dtype, device):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
         A = A.to_sparse_csr()
-    qi = torch.stack(qi).movedim(-1, 0).contiguous()  # (k, n_u, n_x, n_q): k = 2 (linear) or 4 (cubic)
-    qa = torch.stack(qa).movedim(-1, 0).to(dtype).contiguous()
-    return A, torch.cat(cells), qi, qa, n_u
+    gamma = torch.cat(gammas)  # (n_u * n_x,)
+    values, inverse = torch.unique(gamma, return_inverse=True)
+    if len(values) <= MAX_RATE_GROUPS:
+        interp = _GroupedClarityInterp(grid, values, inverse, float(problem.Q), dt, order, dtype, device)
+    else:
+        interp = _RowClarityInterp(grid, gamma, float(problem.Q), dt, order, dtype, device)
+    return A, torch.cat(cells), interp, n_u
 
 
 def solve(
@@ -207,7 +273,7 @@ def _solve(problem, grid, horizon, settings, progress=None):
     every = max(1, int(round(settings.snapshot_dt / dt)))
     t0 = time.perf_counter()
     cubic = settings.interpolation == "cubic"
-    A, cells, qi, qa, n_u = _characteristics(problem, grid, dt, settings.interpolation, dtype, device)
+    A, cells, clarity_interp, n_u = _characteristics(problem, grid, dt, settings.interpolation, dtype, device)
     corners = [c.to(device) for c in grid.cell_corners()] if cubic else None
     t_pre = time.perf_counter() - t0
     n_x, n_q = grid.n_states, grid.q_points
@@ -222,14 +288,8 @@ def _solve(problem, grid, horizon, settings, progress=None):
             for c in corners[1:]:
                 vc = V[c]
                 lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
-            G = torch.maximum(torch.minimum(G, hi.index_select(0, cells)), lo.index_select(0, cells))
-        G = G.view(n_u, n_x, n_q)
-        if cubic:  # cubic in q at the exact q+, clamped to the bracketing nodes' values
-            g1, g2 = G.gather(2, qi[0]), G.gather(2, qi[1])
-            Vu = qa[0] * g1 + qa[1] * g2 + qa[2] * G.gather(2, qi[2]) + qa[3] * G.gather(2, qi[3])
-            Vu = torch.maximum(torch.minimum(Vu, torch.maximum(g1, g2)), torch.minimum(g1, g2))
-        else:  # linear in q at the exact q+
-            Vu = qa[0] * G.gather(2, qi[0]) + qa[1] * G.gather(2, qi[1])
+            G = torch.clamp(G, min=lo.index_select(0, cells), max=hi.index_select(0, cells))
+        Vu = clarity_interp(G).view(n_u, n_x, n_q)  # in q at the exact q+ (cubic: clamped to the bracket)
         V, arg = Vu.max(0)
         if k % every == 0 or k == n_steps:
             taus.append(k * dt)
