@@ -145,3 +145,21 @@ def test_export_for_acting_is_smaller_and_acts_the_same(trained, tmp_path):
         a, _ = full.predict(obs)
         np.testing.assert_array_equal(small.predict(obs)[0], a)
         obs, *_ = env.step(a)
+
+
+def test_results_script_pairs_models_with_baselines(trained, tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "rl_coverage_results.py"
+    spec = importlib.util.spec_from_file_location("rl_coverage_results", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    result = mod.main(["--models", str(trained.model_path), "--seeds", "3", "--no-progress", "--out", str(tmp_path)])
+    table = (tmp_path / "table.md").read_text()
+    assert "| mean of 1 training seeds | ergodic-uniform |" in table
+    # the paired difference is the mean of per-seed differences of the time averages
+    spec_ = f"ppo:{trained.model_path}"
+    d = np.mean([a.metrics["mean_deficit"][1:].mean() - b.metrics["mean_deficit"][1:].mean()
+                 for a, b in zip(result.runs_of(spec_), result.runs_of("greedy"))])  # fmt: skip
+    assert f"| `{spec_}` | greedy | {d:+.4f}" in table
