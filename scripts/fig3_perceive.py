@@ -20,17 +20,17 @@ from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
-import gymnasium as gym  # noqa: E402
-import matplotlib  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-import clarity_gym  # noqa: E402,F401  (registers the env ids)
-from agents.hjb import HJBPolicy  # noqa: E402
-from clarity_gym.commands.perceive import parse_grid, rollout, solve_task  # noqa: E402
-from clarity_gym.oracle import SolverSettings  # noqa: E402
+import clarity_gym  # noqa: F401  (registers the env ids)
+from agents.hjb import HJBPolicy
+from clarity_gym.commands.perceive import parse_grid, rollout, solve_task
+from clarity_gym.oracle import SolverSettings
 
 VEHICLES = {"single integrator": "ClarityPerceive-v0", "Dubins boat": "ClarityPerceiveDubins-v0"}
 

@@ -13,7 +13,13 @@ import clarity_gym  # noqa: F401
 from clarity_gym.clarity import closed_form_clarity
 from clarity_gym.dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
 from clarity_gym.envs.perceive import PerceiveConfig
-from clarity_gym.oracle import OracleGrid, PerceivabilityProblem, SolverSettings, solve, solve_params
+from clarity_gym.oracle import (
+    OracleGrid,
+    PerceivabilityProblem,
+    SolverSettings,
+    solve,
+    solve_params,
+)
 from clarity_gym.oracle import cache as oracle_cache
 from clarity_gym.sensing import RegionSensor
 

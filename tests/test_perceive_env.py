@@ -84,7 +84,7 @@ def test_current_pushes_robot_and_domain_is_a_wall():
     env.reset(seed=0)
     obs, *_ = env.step(np.array([-1.0, 0.0], np.float32))  # w_x = 6 > 2: drifts right anyway
     assert obs["state"][0] > 0.0
-    obs, _, infos = rollout(env, np.array([1.0, 1.0], np.float32))  # pushed into the top-right corner
+    obs, _, _ = rollout(env, np.array([1.0, 1.0], np.float32))  # pushed into the top-right corner
     np.testing.assert_allclose(obs["state"], [3.0, 3.0])
 
 

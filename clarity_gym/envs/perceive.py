@@ -23,7 +23,7 @@ from ..sensing import ConstantNoise, RegionSensor
 from .base import ModelEnv, row_info
 from .rendering import PygameCanvas
 
-__all__ = ["PerceiveConfig", "PerceiveModel", "PerceiveState", "ClarityPerceiveEnv"]
+__all__ = ["ClarityPerceiveEnv", "PerceiveConfig", "PerceiveModel", "PerceiveState"]
 
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
 SPACE_KEYS = frozenset({"bounds", "dynamics", "horizon"})

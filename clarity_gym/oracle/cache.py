@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["default_cache_dir", "cache_key", "cache_path", "load_cached", "store"]
+__all__ = ["cache_key", "cache_path", "default_cache_dir", "load_cached", "store"]
 
 #: Bump when the solver's numerics change, so older cached solves are not reused.
 SOLVER_VERSION = 2

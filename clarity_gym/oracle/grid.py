@@ -125,13 +125,13 @@ class OracleGrid:
             i0 = torch.floor(s)
             a = s - i0
             i0 = i0.long()
-            wrap = lambda i: torch.remainder(i, n)  # noqa: E731
+            wrap = lambda i: torch.remainder(i, n)
         else:
             s = s.clamp(0.0, n - 1.0)
             i0 = torch.floor(s).clamp(max=n - 2)
             a = s - i0
             i0 = i0.long()
-            wrap = lambda i: i.clamp(0, n - 1)  # noqa: E731  (constant extension, never extrapolation)
+            wrap = lambda i: i.clamp(0, n - 1)
         if order == "linear":
             return [wrap(i0), wrap(i0 + 1)], [1.0 - a, a]
         offsets = (-1, 0, 1, 2)

@@ -25,7 +25,6 @@ import time
 import warnings
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import torch
 from tqdm.auto import tqdm
 

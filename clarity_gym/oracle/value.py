@@ -70,7 +70,7 @@ class ValueFunction:
         }
 
     @classmethod
-    def from_payload(cls, payload: dict, problem, grid: OracleGrid) -> "ValueFunction":
+    def from_payload(cls, payload: dict, problem, grid: OracleGrid) -> ValueFunction:
         return cls(problem, grid, payload["horizon"], payload["dt"], payload["times_to_go"], payload["values"],
                    payload["best_controls"], payload.get("info"))
 
