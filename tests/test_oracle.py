@@ -271,3 +271,22 @@ def test_grouped_and_per_row_clarity_interpolation_agree(monkeypatch):
         rows = solve(si_problem(), grid, 3.0, s, cache=False)
         monkeypatch.undo()
         np.testing.assert_allclose(grouped.values.numpy(), rows.values.numpy(), atol=1e-12)
+
+
+def test_hjb_policy_batched_predict_matches_rows(tmp_path):
+    from agents import make_policy
+
+    env = gym.make("ClarityPerceive-v0")
+    pol = make_policy("hjb", env, state_shape=(21, 21), q_points=11, settings=FAST, cache_dir=tmp_path)
+    obs = {
+        "state": np.array([[-2.0, -2.0], [0.0, 1.5], [2.5, -1.0]], np.float32),
+        "clarity": np.array([[0.0], [0.3], [0.9]], np.float32),
+        "time_to_go": np.array([[10.0], [4.0], [0.5]], np.float32),
+    }
+    batch, _ = pol.predict(obs)
+    assert batch.shape == (3, 2) and np.all(np.abs(batch) <= 1.0)
+    for i in range(3):
+        row, _ = pol.predict({k: v[i] for k, v in obs.items()})
+        np.testing.assert_array_equal(row, batch[i])
+    with pytest.raises(ValueError, match="ClarityPerceive"):
+        make_policy("hjb", gym.make("ClarityCoverage-v0"))

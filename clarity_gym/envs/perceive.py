@@ -28,8 +28,8 @@ __all__ = ["ClarityPerceiveEnv", "PerceiveConfig", "PerceiveModel", "PerceiveSta
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
 SPACE_KEYS = frozenset({"bounds", "dynamics", "horizon"})
 
-#: Default oracle grids (state nodes, clarity nodes) per vehicle: the benchmark sizes.
-DEFAULT_ORACLE_GRIDS = {"single_integrator": ((101, 101), 51), "dubins": ((41, 41, 24), 21)}
+#: Default oracle grids (state nodes, clarity nodes) per vehicle (Dubins: 48 headings, see README Fig. 3).
+DEFAULT_ORACLE_GRIDS = {"single_integrator": ((101, 101), 51), "dubins": ((41, 41, 48), 21)}
 
 
 @dataclass(frozen=True)
