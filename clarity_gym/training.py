@@ -50,6 +50,27 @@ def load_hyperparams(env_id: str, algo: str, path: Path | str | None = None) -> 
     return hp
 
 
+def _schedule(key: str, text: str):
+    """rl-zoo's ``"lin_X"``: a value decaying linearly from ``X`` to 0 over training."""
+    if not text.startswith("lin_"):
+        raise ValueError(f"hyper-parameter {key!r} must be a number or 'lin_<number>', got {text!r}")
+    try:
+        start = float(text[4:])
+    except ValueError:
+        raise ValueError(f"hyper-parameter {key!r} must be a number or 'lin_<number>', got {text!r}") from None
+    return _Linear(start)
+
+
+class _Linear:
+    """``progress_remaining * start`` (SB3 calls schedules with the remaining progress, 1 -> 0)."""
+
+    def __init__(self, start: float):
+        self.start = start
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.start
+
+
 def _has_native_vector(env_id: str) -> bool:
     import gymnasium as gym
 
@@ -132,7 +153,9 @@ def train(
     installed) and ``out_dir/train.json`` (the settings and timing).
 
     ``hyperparams`` override the file's table for this env id; ``env_kwargs`` are merged over its
-    ``env_kwargs``. ``threads`` sets ``torch.set_num_threads`` (1 is fastest for small MLPs on CPU).
+    ``env_kwargs``; ``learning_rate``/``clip_range`` may be ``"lin_X"`` (linear decay from X to 0). PPO
+    trains whole rollouts of ``n_steps * n_envs``, so ``steps`` is rounded down to a multiple of that
+    (at least one rollout). ``threads`` sets ``torch.set_num_threads`` (1 is fastest for small MLPs on CPU).
     Ctrl-C stops training cleanly and still saves the model (``interrupted`` is set).
     """
     import importlib.util
@@ -166,6 +189,13 @@ def train(
     cls = _algo_class(algo)
     if algo == "ppo" and "batch_size" in hp:  # SB3 warns when a minibatch would be truncated
         hp["batch_size"] = min(int(hp["batch_size"]), int(hp.get("n_steps", 2048)) * n_envs)
+    for key in ("learning_rate", "clip_range"):
+        if isinstance(hp.get(key), str):
+            hp[key] = _schedule(key, hp[key])
+    requested = int(steps)
+    if algo == "ppo":  # PPO learns from whole rollouts: stay within the step budget
+        rollout = int(hp.get("n_steps", 2048)) * n_envs
+        steps = max(rollout, steps // rollout * rollout)
     model = cls(policy, venv, seed=seed, device=device, verbose=0, **hp)
     formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])
     model.set_logger(configure(str(out), formats))
@@ -188,7 +218,7 @@ def train(
         "algo": algo,
         "seed": seed,
         "steps": int(model.num_timesteps),
-        "requested_steps": int(steps),
+        "requested_steps": requested,
         "n_envs": n_envs,
         "env_kwargs": kw,
         "normalize_reward": normalize_reward,
