@@ -163,3 +163,13 @@ def test_results_script_pairs_models_with_baselines(trained, tmp_path, capsys):
     d = np.mean([a.metrics["mean_deficit"][1:].mean() - b.metrics["mean_deficit"][1:].mean()
                  for a, b in zip(result.runs_of(spec_), result.runs_of("greedy"))])  # fmt: skip
     assert f"| `{spec_}` | greedy | {d:+.4f}" in table
+
+
+def test_linear_schedule_and_whole_rollouts(tmp_path):
+    hp = {**SMALL, "n_epochs": 1, "learning_rate": "lin_1e-3"}
+    r = train("ClarityCoverageDecay-v0", "ppo", 1500, seed=0, out_dir=tmp_path, hyperparams=hp, progress=False)
+    assert r.steps == 1024  # rounded down to whole rollouts of 8 envs x 128 steps
+    assert json.loads((tmp_path / "train.json").read_text())["requested_steps"] == 1500
+    assert r.model.lr_schedule(0.5) == pytest.approx(5e-4)
+    with pytest.raises(ValueError, match="'learning_rate'.*'fast'"):
+        train("ClarityCoverageDecay-v0", "ppo", 1024, out_dir=tmp_path, hyperparams={**SMALL, "learning_rate": "fast"}, progress=False)
