@@ -51,6 +51,7 @@ class HJBPolicy(Policy):
         if value_function is None:
             problem = config.make_problem(controls_per_axis)
             grid = config.oracle_grid(state_shape, q_points)
+            settings = settings or SolverSettings(dt=config.oracle_dt(grid))
             value_function = solve(problem, grid, config.horizon, settings, cache=cache, cache_dir=cache_dir, progress=progress)
         elif abs(value_function.horizon - config.horizon) > 1e-9:
             raise ValueError(f"value_function horizon {value_function.horizon} != env horizon {config.horizon}")

@@ -37,11 +37,12 @@ VEHICLES = {"single integrator": "ClarityPerceive-v0", "Dubins boat": "ClarityPe
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--si-grid", default="101x101", help="single-integrator state nodes (default: %(default)s)")
-    p.add_argument("--dubins-grid", default="41x41x48", help="Dubins state nodes (default: %(default)s)")
+    p.add_argument("--si-grid", default="100x100", help="single-integrator state nodes (default: %(default)s)")
+    p.add_argument("--dubins-grid", default="40x40x48", help="Dubins state nodes (default: %(default)s)")
     p.add_argument("--si-q-points", type=int, default=51)
     p.add_argument("--dubins-q-points", type=int, default=21)
-    p.add_argument("--dt", type=float, default=0.05, help="solver time step, s (default: %(default)s)")
+    p.add_argument("--dt", type=float, default=None,
+                   help="solver time step, s (default: 0.05; Dubins: heading spacing / max turn rate)")
     p.add_argument("--q-star-alt", type=float, default=0.82, help="second q* for panel (a') (default: %(default)s)")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--no-cache", action="store_true")

@@ -111,16 +111,17 @@ def test_domain_and_min_q0_consistent(fig3_small):
 
 # ------------------------------------------------------------------------------ refinement
 def test_refinement_changes_value_little():
-    """Doubling the grid resolution and halving the time step changes V at sample points by < 0.02
-    (the stated tolerance of these small grids; scripts/bench_oracle.py reports converged differences)."""
+    """Doubling the grid resolution and halving the time step changes V at sample points by < 2e-3 (the
+    issue's accuracy target), on grids whose nodes include the sensing square's edges (40 and 79 nodes
+    over [-3, 3]); scripts/bench_oracle.py reports the error against a converged reference."""
     cfg = PerceiveConfig()
     p = cfg.make_problem()
     pts = np.array([[-2.0, -2.0], [0.0, 0.0], [2.0, 2.0], [-2.0, 2.0]])
     qs = np.array([0.0, 0.0, 0.3, 0.5])
-    coarse = solve(p, cfg.oracle_grid((21, 21), 11), 10.0, SolverSettings(dt=0.2, progress=False, threads=1), cache=False)
-    fine = solve(p, cfg.oracle_grid((41, 41), 21), 10.0, SolverSettings(dt=0.1, progress=False, threads=1), cache=False)
+    coarse = solve(p, cfg.oracle_grid((40, 40), 21), 10.0, SolverSettings(dt=0.1, progress=False, threads=1), cache=False)
+    fine = solve(p, cfg.oracle_grid((79, 79), 21), 10.0, SolverSettings(dt=0.05, progress=False, threads=1), cache=False)
     diff = np.abs(coarse.value(0.0, pts, qs) - fine.value(0.0, pts, qs))
-    assert diff.max() < 0.02, diff
+    assert diff.max() < 2e-3, diff
 
 
 # ------------------------------------------------------------------------------ Dubins, periodic heading
@@ -290,3 +291,80 @@ def test_hjb_policy_batched_predict_matches_rows(tmp_path):
         np.testing.assert_array_equal(row, batch[i])
     with pytest.raises(ValueError, match="ClarityPerceive"):
         make_policy("hjb", gym.make("ClarityCoverage-v0"))
+
+
+# ------------------------------------------------------------------------------ numerics of a step
+def test_path_clarity_composes_exact_steps():
+    """Sub-steps at a constant rate compose to one exact step; a path half inside the square gains
+    clarity strictly between the all-outside and all-inside steps (one mid-step sample gives either)."""
+    from clarity_gym.clarity import clarity_step
+    from clarity_gym.oracle.problem import path_clarity
+
+    q = torch.linspace(0, 1, 11, dtype=torch.float64)
+    for g in (0.0, 0.7, 2.0):
+        rates = torch.full((11, 8), g, dtype=torch.float64)
+        torch.testing.assert_close(path_clarity(q, rates, 0.01, 0.4), clarity_step(q, g, 0.01, 0.4), atol=1e-14, rtol=0)
+    p = si_problem()
+    x = torch.tensor([[0.0, 1.0 - 0.025]], dtype=torch.float64)  # 2.5 cm below the square's lower edge
+    u = torch.tensor([[-2.0, 1.5]], dtype=torch.float64)  # u2 + w_y = 1 m/s upwards: inside after 0.025 s
+    rates = p.path_rates(x, u, 0.05, 8)
+    assert rates.tolist() == [[0.0] * 4 + [1.0] * 4]
+    q1 = float(path_clarity(torch.zeros(1, dtype=torch.float64), rates, 0.001, 0.05))
+    assert float(clarity_step(0.0, 1.0, 0.001, 0.05)) > q1 > 0.0
+    assert q1 == pytest.approx(float(clarity_step(0.0, 1.0, 0.001, 0.025)), abs=1e-12)  # the decay-only half is ~exact at q = 0
+
+
+def test_hold_controls_cancel_the_current():
+    """Single integrator: the centre control of each axis holds that coordinate still (u = -w, clipped),
+    the corners stay; the Dubins boat has no such structure (auto: off; forced: ValueError)."""
+    p = si_problem()
+    assert p.uses_hold_controls and p.n_controls() == 9
+    x = torch.tensor([[0.0, -1.0], [0.0, 0.5], [1.0, 2.0]], dtype=torch.float64)
+    U = p.controls_at(x)
+    assert U.shape == (9, 3, 2)
+    w = p.dynamics.flow(x)
+    centre = U[4]
+    torch.testing.assert_close(centre, (-w).clamp(-2.0, 2.0))
+    assert centre[:, 1].tolist() == [0.5, 0.5, 0.5] and centre[:, 0].tolist() == [0.0, -1.5, -2.0]
+    assert U[0].tolist() == [[-2.0, -2.0]] * 3 and U[8].tolist() == [[2.0, 2.0]] * 3
+    fixed = si_problem(hold_controls=False)
+    assert not fixed.uses_hold_controls and fixed.controls_at(x)[4].abs().max() == 0.0
+    assert p.fingerprint() != fixed.fingerprint()  # a different cache key
+    dubins = PerceivabilityProblem(DubinsBoat(flow=OceanCurrent()), RegionSensor())
+    assert not dubins.uses_hold_controls
+    with pytest.raises(ValueError, match="hold_controls"):
+        PerceivabilityProblem(DubinsBoat(flow=OceanCurrent()), RegionSensor(), hold_controls=True)
+    with pytest.raises(ValueError, match="rate_samples"):
+        SolverSettings(rate_samples=0)
+
+
+def test_hold_controls_and_rate_samples_raise_the_value():
+    """Both refinements only add options or resolve the square's edge: on the Fig. 3 task they raise
+    V (the finite-control scheme under-estimates) toward the finer solves, never above the bound."""
+    cfg = PerceiveConfig()
+    grid = cfg.oracle_grid((40, 40), 11)
+    s = SolverSettings(dt=0.1, progress=False, threads=1)
+    pts, qs = np.array([[-2.0, -2.0], [0.0, 0.0], [-2.0, 2.0]]), np.array([0.0, 0.0, 0.5])
+    old = solve(si_problem(hold_controls=False), grid, 10.0, SolverSettings(dt=0.1, rate_samples=1, progress=False, threads=1),
+                cache=False).value(0.0, pts, qs)
+    new = solve(cfg.make_problem(), grid, 10.0, s, cache=False).value(0.0, pts, qs)
+    assert np.all(new > old + 1e-3), (old, new)
+    upper = closed_form_clarity(10.0, qs, 1.0, 1.0, 0.001)
+    assert np.all(new <= upper)
+
+
+def test_cached_solve_is_small_and_within_the_quantum(tmp_path):
+    """The cache stores 16-bit values (zlib-compressed): loaded = fresh to VALUE_QUANTUM / 2."""
+    from clarity_gym.oracle.value import VALUE_QUANTUM
+
+    cfg = PerceiveConfig()
+    grid = cfg.oracle_grid((40, 40), 21)
+    fresh = solve(cfg.make_problem(), grid, 10.0, FAST, cache=False)
+    stored = solve(cfg.make_problem(), grid, 10.0, FAST, cache_dir=tmp_path)
+    loaded = solve(cfg.make_problem(), grid, 10.0, FAST, cache_dir=tmp_path)
+    assert loaded.info["cached"] and torch.equal(stored.values, loaded.values)
+    assert torch.equal(stored.best_controls, loaded.best_controls)
+    assert (loaded.values - fresh.values).abs().max() <= VALUE_QUANTUM / 2 + 1e-7
+    (path,) = (tmp_path).glob("*.pt")
+    raw = fresh.values.numel() * 4 + fresh.best_controls.numel()
+    assert path.stat().st_size < raw / 3, (path.stat().st_size, raw)

@@ -144,8 +144,8 @@ def test_config_builds_the_oracle_problem():
     p = cfg.make_problem()
     assert p.dynamics == cfg.make_dynamics() and p.sensor == cfg.make_sensor() and p.Q == cfg.Q
     g = cfg.oracle_grid()
-    assert g.state_shape == (41, 41, 48) and g.q_points == 21 and g.periodic == (2,)
-    assert PerceiveConfig().oracle_grid().state_shape == (101, 101)
+    assert g.state_shape == (40, 40, 48) and g.q_points == 21 and g.periodic == (2,)
+    assert PerceiveConfig().oracle_grid().state_shape == (100, 100)
 
 
 def test_perceive_command_end_to_end(tmp_path, capsys):

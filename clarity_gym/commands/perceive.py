@@ -18,7 +18,8 @@ def add_parser(sub):
     p.add_argument("--q-star", type=float, default=None, help="target clarity (default: the env's, 0.7)")
     p.add_argument("--grid", default=None, help="state nodes, e.g. 101x101 or 41x41x24 (default per vehicle)")
     p.add_argument("--q-points", type=int, default=None, help="clarity nodes (default per vehicle)")
-    p.add_argument("--dt", type=float, default=0.05, help="solver time step, s (default: %(default)s)")
+    p.add_argument("--dt", type=float, default=None,
+                   help="solver time step, s (default: 0.05; Dubins: heading spacing / max turn rate)")
     p.add_argument("--interpolation", choices=["cubic", "linear"], default="cubic")
     p.add_argument("--controls-per-axis", type=int, default=3, help="control grid per axis (default: %(default)s)")
     p.add_argument("--cache-dir", type=Path, default=None, help="oracle cache (default: $CLARITY_GYM_CACHE or ~/.cache/clarity_gym)")
@@ -56,11 +57,18 @@ def parse_grid(text):
 
 def solve_task(env, state_shape=None, q_points=None, settings=None, controls_per_axis=3, cache=True, cache_dir=None,
                progress=None):
-    """The oracle's value function for a ClarityPerceive env's task (cached)."""
-    from ..oracle import solve
+    """The oracle's value function for a ClarityPerceive env's task (cached). ``settings.dt = None``
+    (or no settings) takes the task's default step, ``config.oracle_dt(grid)``."""
+    import dataclasses
+
+    from ..oracle import SolverSettings, solve
 
     cfg = env.unwrapped.config
-    return solve(cfg.make_problem(controls_per_axis), cfg.oracle_grid(state_shape, q_points), cfg.horizon, settings,
+    grid = cfg.oracle_grid(state_shape, q_points)
+    settings = settings or SolverSettings(dt=None)
+    if settings.dt is None:
+        settings = dataclasses.replace(settings, dt=cfg.oracle_dt(grid))
+    return solve(cfg.make_problem(controls_per_axis), grid, cfg.horizon, settings,
                  cache=cache, cache_dir=cache_dir, progress=progress)
 
 

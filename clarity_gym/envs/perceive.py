@@ -28,8 +28,9 @@ __all__ = ["ClarityPerceiveEnv", "PerceiveConfig", "PerceiveModel", "PerceiveSta
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
 SPACE_KEYS = frozenset({"bounds", "dynamics", "horizon"})
 
-#: Default oracle grids (state nodes, clarity nodes) per vehicle (Dubins: 48 headings, see README Fig. 3).
-DEFAULT_ORACLE_GRIDS = {"single_integrator": ((101, 101), 51), "dubins": ((41, 41, 48), 21)}
+#: Default oracle grids (state nodes, clarity nodes) per vehicle: 100 (40) nodes over [-3, 3] put the
+#: sensing square's edges on nodes (spacing 6/99, 6/39), see README "Perceivability".
+DEFAULT_ORACLE_GRIDS = {"single_integrator": ((100, 100), 51), "dubins": ((40, 40, 48), 21)}
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,16 @@ class PerceiveConfig:
         from ..oracle import PerceivabilityProblem
 
         return PerceivabilityProblem(self.make_dynamics(), self.make_sensor(), float(self.Q), controls_per_axis=controls_per_axis)
+
+    def oracle_dt(self, grid=None) -> float:
+        """The oracle's default time step for ``grid`` (default: :meth:`oracle_grid`): the env's ``dt``
+        for the single integrator; for the Dubins boat the heading spacing over the maximum turn rate, so
+        that a full turn moves the characteristic's foot exactly one heading node (no interpolation, so no
+        numerical diffusion, in heading)."""
+        if self.dynamics != "dubins":
+            return float(self.dt)
+        grid = grid if grid is not None else self.oracle_grid()
+        return grid.spacing(2) / self.max_turn_rate
 
     def oracle_grid(self, state_shape=None, q_points: int | None = None):
         """An :class:`~clarity_gym.oracle.OracleGrid` over this task's state space (heading periodic)."""

@@ -12,6 +12,7 @@ import hashlib
 import json
 import os
 import tempfile
+import zlib
 from pathlib import Path
 
 import torch
@@ -19,7 +20,11 @@ import torch
 __all__ = ["cache_key", "cache_path", "default_cache_dir", "load_cached", "store"]
 
 #: Bump when the solver's numerics change, so older cached solves are not reused.
-SOLVER_VERSION = 2
+SOLVER_VERSION = 3
+
+#: zlib level of the stored tensors (value snapshots and argmax controls compress well: large regions
+#: where V does not depend on x, or one control wins).
+ZLIB_LEVEL = 3
 
 
 def default_cache_dir() -> Path:
@@ -55,14 +60,36 @@ def load_cached(params: dict, cache_dir=None):
         return None
     if payload.get("params") != _canonical(params):
         return None
-    return payload
+    try:
+        return {k: _unpack(v) for k, v in payload.items()}
+    except (zlib.error, RuntimeError, ValueError, KeyError, TypeError, AttributeError):  # a corrupt entry
+        return None
+
+
+def _pack(v):
+    if not isinstance(v, torch.Tensor):
+        return v
+    a = v.detach().cpu().contiguous()
+    raw = a.view(torch.uint8).numpy().tobytes() if a.numel() else b""
+    return {"zlib": torch.frombuffer(bytearray(zlib.compress(raw, ZLIB_LEVEL)), dtype=torch.uint8),
+            "dtype": str(a.dtype).removeprefix("torch."), "shape": list(a.shape)}
+
+
+def _unpack(v):
+    if not (isinstance(v, dict) and "zlib" in v):
+        return v
+    raw = bytearray(zlib.decompress(v["zlib"].numpy().tobytes()))
+    dtype = getattr(torch, v["dtype"])
+    if not raw:
+        return torch.empty(v["shape"], dtype=dtype)
+    return torch.frombuffer(raw, dtype=dtype).reshape(v["shape"])
 
 
 def store(params: dict, payload: dict, cache_dir=None) -> Path:
-    """Write ``payload`` (tensors and plain data) atomically; returns the file path."""
+    """Write ``payload`` (tensors, zlib-compressed, and plain data) atomically; returns the file path."""
     path = cache_path(params, cache_dir)
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {**payload, "params": _canonical(params)}
+    payload = {**{k: _pack(v) for k, v in payload.items()}, "params": _canonical(params)}
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
     os.close(fd)
     try:

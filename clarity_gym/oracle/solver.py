@@ -6,8 +6,10 @@ eq. HJB's proof) obeys the dynamic-programming step over ``dt``
     V(tau + dt, x, q) = max_u V(tau, X(x, u, dt), q+(x, u, q)),   V(0, x, q) = q   (eq. HJB_bc)
 
 with ``X`` the robot's state after ``dt`` (``dynamics.step``, clamped to the box: a state constraint;
-periodic axes wrap) and ``q+`` the *exact* clarity step (``clarity_step``, no Euler) at the information
-rate ``gamma`` sampled at the midpoint of the characteristic. As ``dt, dx -> 0`` this converges to the
+periodic axes wrap) and ``q+`` the *exact* clarity step (``clarity_step``, no Euler) composed over
+``rate_samples`` equal sub-steps, each at the information rate ``gamma`` at its midpoint on the
+characteristic (exact for a rate that is constant on each sub-step; an indicator region is entered by
+the share of the step spent inside it, not by one all-or-nothing sample). As ``dt, dx -> 0`` this converges to the
 viscosity solution of eq. HJB; it needs no CFL condition.
 
 Because ``q`` carries no control and ``f`` does not depend on ``q``, the feet ``X`` and their
@@ -15,7 +17,8 @@ interpolation weights are the same for every clarity node: they form one sparse 
 ``(n_u * n_x, n_x)``, built once. A step is then one sparse-dense product ``A @ V`` (``V`` is
 ``(n_x, n_q)``), a clamp of the cubic interpolant to the range of its cell's corner values (so ``V``
 never leaves the range of its data: ``0 <= V <= 1``, no overshoot past the sensing-everywhere value),
-an interpolation in ``q`` at the precomputed ``q+`` (cubic, clamped likewise) and a max over controls.
+an interpolation in ``q`` at the precomputed ``q+`` (cubic, clamped likewise), a max over controls and a
+clamp to the exact sensing-everywhere bound (the closed-form clarity at the largest rate).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from tqdm.auto import tqdm
 from ..clarity import clarity_step
 from . import cache as _cache
 from .grid import OracleGrid
-from .problem import PerceivabilityProblem
+from .problem import PerceivabilityProblem, path_clarity
 from .value import ValueFunction, _threads
 
 __all__ = ["SolverSettings", "solve", "solve_params"]
@@ -48,6 +51,7 @@ class SolverSettings:
     ``q``, clamped to the range of the bracketing nodes' values) or ``"linear"`` (multilinear: monotone,
     first order). ``snapshot_dt``: keep ``V`` every this many seconds of
     time-to-go (rounded to whole steps; the terminal and initial values are always kept).
+    ``rate_samples``: sub-steps per step along which the information rate is sampled (see the module).
     ``dtype``: ``"float32"`` or ``"float64"``. ``device``: a torch device (``None``: CUDA if available).
     ``progress``: show a progress bar. ``threads``: torch intra-op threads for the solve (default 1:
     on a shared machine extra threads mostly wait on each other; ``None`` keeps torch's setting, for a
@@ -55,9 +59,10 @@ class SolverSettings:
     not change the result.
     """
 
-    dt: float = 0.05
+    dt: float | None = 0.05
     interpolation: str = "cubic"
-    snapshot_dt: float = 0.25
+    snapshot_dt: float = 0.5
+    rate_samples: int = 8
     dtype: str = "float32"
     device: str | None = None
     progress: bool = True
@@ -66,12 +71,17 @@ class SolverSettings:
     def __post_init__(self):
         for key in ("dt", "snapshot_dt"):
             v = getattr(self, key)
+            if key == "dt" and v is None:  # "the caller picks": e.g. PerceiveConfig.oracle_dt
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"solver setting {key!r} must be a positive finite number, got {v!r}")
         if self.interpolation not in ("cubic", "linear"):
             raise ValueError(f"solver setting 'interpolation' must be 'cubic' or 'linear', got {self.interpolation!r}")
         if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
             raise ValueError(f"solver setting 'threads' must be a positive integer or None, got {self.threads!r}")
+        r = self.rate_samples
+        if isinstance(r, bool) or not isinstance(r, int) or r < 1:
+            raise ValueError(f"solver setting 'rate_samples' must be a positive integer, got {r!r}")
         if self.dtype not in _DTYPES:
             raise ValueError(f"solver setting 'dtype' must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
 
@@ -128,15 +138,15 @@ def _clamp_between(v, a, b):
     return torch.maximum(torch.minimum(v, torch.maximum(a, b)), torch.minimum(a, b))
 
 
-#: Up to this many distinct information rates, the clarity interpolation is one dense matrix per rate.
-MAX_RATE_GROUPS = 16
+#: Up to this many distinct information-rate paths, the clarity interpolation is one dense matrix each.
+MAX_RATE_GROUPS = 64
 
 
 class _GroupedClarityInterp:
-    """``V(., q+)`` at every clarity node when ``gamma`` takes few values (e.g. a sensing region: 0 or
-    C^2/R): for each value the exact ``q+`` of every clarity node is the same, so the interpolation is a
-    dense ``(n_q, n_q)`` matrix; rows (control, state) with the most common rate use it in one matmul,
-    the other rates' rows are redone on their subset."""
+    """``V(., q+)`` at every clarity node when the rates along the step take few patterns (e.g. a
+    sensing region: 0 or C^2/R per sub-step): for each pattern the exact ``q+`` of every clarity node is
+    the same, so the interpolation is a dense ``(n_q, n_q)`` matrix; rows (control, state) with the most
+    common pattern use it in one matmul, the other patterns' rows are redone on their subset."""
 
     def __init__(self, grid, gamma, inverse, Q, dt, order, dtype, device):
         qn = torch.linspace(0.0, 1.0, grid.q_points, dtype=torch.float64, device=device)
@@ -145,7 +155,7 @@ class _GroupedClarityInterp:
         self.cubic = order == "cubic"
         self.groups = []
         for s in [base] + [s for s in range(len(gamma)) if s != base]:
-            q_next = clarity_step(qn, gamma[s], Q, dt)  # (n_q,), exact
+            q_next = path_clarity(qn, gamma[s][None, :], Q, dt)  # (n_q,), exact per sub-step
             M = torch.zeros(grid.q_points, grid.q_points, dtype=torch.float64, device=device)
             if self.cubic:
                 i, w, br = grid.q_stencil_cubic(q_next)
@@ -179,7 +189,7 @@ class _RowClarityInterp:
 
     def __init__(self, grid, gamma_rows, Q, dt, order, dtype, device):
         qn = torch.linspace(0.0, 1.0, grid.q_points, dtype=torch.float64, device=device)
-        q_next = clarity_step(qn[None, :], gamma_rows[:, None], Q, dt)  # (rows, n_q), exact
+        q_next = path_clarity(qn[None, :], gamma_rows[:, None, :], Q, dt)  # (rows, n_q), exact per sub-step
         self.cubic = order == "cubic"
         if self.cubic:
             i, a, br = grid.q_stencil_cubic(q_next)
@@ -198,22 +208,24 @@ class _RowClarityInterp:
         return _clamp_between(V, g[0], g[1]) if self.cubic else V
 
 
-def _characteristics(problem, grid, dt, order, dtype, device):
+def _characteristics(problem, grid, dt, order, dtype, device, rate_samples=1):
     """The sparse foot-interpolation matrix ``A``, the limiter cells and the clarity interpolation."""
     X = grid.nodes(torch.float64, device)  # (n_x, n)
-    U = torch.as_tensor(problem.control_set(), dtype=torch.float64, device=device)  # (n_u, m)
+    U = problem.controls_at(X)  # (n_u, n_x, m), per state with hold controls
     n_u, n_x = len(U), len(X)
     rows, cols, vals, cells, gammas = [], [], [], [], []
     for k in range(n_u):
-        u = U[k].expand(n_x, -1)
+        u = U[k]
         foot = grid.project(problem.dynamics.step(X.clone(), u, dt))
-        mid = grid.project(problem.dynamics.step(X.clone(), u, 0.5 * dt))
         idx, w = grid.stencil(foot, order)
-        rows.append((torch.arange(n_x, device=device) + k * n_x)[:, None].expand_as(idx).reshape(-1))
-        cols.append(idx.reshape(-1))
-        vals.append(w.reshape(-1))
+        # drop zero weights: a foot on a node of some axis (a heading-exact turn, a held coordinate)
+        # needs 1 of that axis's 4 cubic weights; |w| <= 1e-12 is rounding residue of such a zero
+        keep = (w.abs() > 1e-12).reshape(-1)
+        rows.append((torch.arange(n_x, device=device) + k * n_x)[:, None].expand_as(idx).reshape(-1)[keep])
+        cols.append(idx.reshape(-1)[keep])
+        vals.append(w.reshape(-1)[keep])
         cells.append(grid.cell(foot))
-        gammas.append(problem.information_rate(mid).to(torch.float64))  # (n_x,), sampled mid-step
+        gammas.append(problem.path_rates(X, u, dt, rate_samples, grid.project))  # (n_x, rate_samples)
     A = torch.sparse_coo_tensor(
         torch.stack([torch.cat(rows), torch.cat(cols)]), torch.cat(vals).to(dtype), (n_u * n_x, n_x),
         check_invariants=False,
@@ -221,13 +233,13 @@ def _characteristics(problem, grid, dt, order, dtype, device):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
         A = A.to_sparse_csr()
-    gamma = torch.cat(gammas)  # (n_u * n_x,)
-    values, inverse = torch.unique(gamma, return_inverse=True)
+    gamma = torch.cat(gammas)  # (n_u * n_x, rate_samples)
+    values, inverse = torch.unique(gamma, dim=0, return_inverse=True)
     if len(values) <= MAX_RATE_GROUPS:
         interp = _GroupedClarityInterp(grid, values, inverse, float(problem.Q), dt, order, dtype, device)
     else:
         interp = _RowClarityInterp(grid, gamma, float(problem.Q), dt, order, dtype, device)
-    return A, torch.cat(cells), interp, n_u
+    return A, torch.cat(cells), interp, n_u, float(gamma.max())
 
 
 def solve(
@@ -244,12 +256,16 @@ def solve(
 
     With ``cache`` (default) a solve with identical parameters (problem, grid, horizon, numerical
     settings) is loaded from ``cache_dir`` (see :mod:`clarity_gym.oracle.cache`) instead of recomputed,
-    and a new solve is stored there. Ctrl-C interrupts cleanly (nothing is written).
+    and a new solve is stored there (values quantised to 16 bits, see ``ValueFunction.to_payload``; the
+    returned solve is the stored one, so fresh and loaded solves agree exactly). Ctrl-C interrupts
+    cleanly (nothing is written).
     """
     settings = settings or SolverSettings()
     horizon = _check(problem, grid, horizon)
     if not isinstance(settings, SolverSettings):
         raise ValueError(f"settings must be SolverSettings, got {settings!r}")
+    if settings.dt is None:
+        raise ValueError("solver setting 'dt' is None: pass a time step (e.g. PerceiveConfig.oracle_dt(grid))")
     params = solve_params(problem, grid, horizon, settings) if cache else None
     if cache:
         payload = _cache.load_cached(params, cache_dir)
@@ -260,8 +276,10 @@ def solve(
 
     with _threads(settings.threads):
         vf = _solve(problem, grid, horizon, settings, progress)
-    if cache:
-        _cache.store(params, vf.to_payload(), cache_dir)
+    if cache:  # return what a later load gives (values quantised to VALUE_QUANTUM), so both agree exactly
+        payload = vf.to_payload()
+        _cache.store(params, payload, cache_dir)
+        vf = ValueFunction.from_payload(payload, problem, grid)
     return vf
 
 
@@ -272,10 +290,12 @@ def _solve(problem, grid, horizon, settings, progress=None):
     every = max(1, int(round(settings.snapshot_dt / dt)))
     t0 = time.perf_counter()
     cubic = settings.interpolation == "cubic"
-    A, cells, clarity_interp, n_u = _characteristics(problem, grid, dt, settings.interpolation, dtype, device)
+    A, cells, clarity_interp, n_u, gamma_max = _characteristics(problem, grid, dt, settings.interpolation, dtype, device,
+                                                     settings.rate_samples)
     corners = [c.to(device) for c in grid.cell_corners()] if cubic else None
     t_pre = time.perf_counter() - t0
     n_x, n_q = grid.n_states, grid.q_points
+    qn = torch.linspace(0.0, 1.0, n_q, dtype=torch.float64, device=device)
 
     V = torch.linspace(0.0, 1.0, n_q, dtype=dtype, device=device).expand(n_x, n_q).contiguous()  # eq. HJB_bc
     taus, snaps, best = [0.0], [V.cpu().clone()], [torch.zeros(n_x, n_q, dtype=torch.uint8)]
@@ -290,6 +310,9 @@ def _solve(problem, grid, horizon, settings, progress=None):
             G = torch.clamp(G, min=lo.index_select(0, cells), max=hi.index_select(0, cells))
         Vu = clarity_interp(G).view(n_u, n_x, n_q)  # in q at the exact q+ (cubic: clamped to the bracket)
         V, arg = Vu.max(0)
+        # never above sensing at the largest rate all the time (exact, eq. closed_form_clarity): the cubic
+        # interpolation in q, though clamped to its bracket, can accumulate ~1e-5 over many steps
+        V = torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), k * dt).to(dtype)[None, :])
         if k % every == 0 or k == n_steps:
             taus.append(k * dt)
             snaps.append(V.cpu().clone())
@@ -308,6 +331,7 @@ def _solve(problem, grid, horizon, settings, progress=None):
             "precompute_time": t_pre,
             "n_steps": n_steps,
             "n_controls": n_u,
+            "rate_samples": settings.rate_samples,
             "interpolation": settings.interpolation,
             "device": str(device),
             "cached": False,

@@ -8,10 +8,13 @@ import contextlib
 import numpy as np
 import torch
 
-from ..clarity import clarity_step
 from .grid import OracleGrid
+from .problem import path_clarity
 
-__all__ = ["ValueFunction"]
+__all__ = ["VALUE_QUANTUM", "ValueFunction"]
+
+#: Resolution of values stored in the cache (16 bits over [0, 1]).
+VALUE_QUANTUM = 1.0 / 65535.0
 
 
 @contextlib.contextmanager
@@ -41,7 +44,8 @@ class ValueFunction:
 
     ``values[k]`` is ``V`` at time-to-go ``times_to_go[k]`` (ascending from 0, where ``V = q``, to
     ``horizon``), shaped ``(n_x, n_q)`` over the grid's state and clarity nodes; ``best_controls[k]`` is
-    the index into ``problem.control_set()`` that attained the max in the step that produced it.
+    the index into ``problem.controls_at(x)`` (``problem.control_set()`` without hold controls) that
+    attained the max in the step that produced it.
     Queries interpolate with the solver's scheme in state and clarity and linearly in time (never
     extrapolating: states are clamped to the box, headings wrap).
     """
@@ -55,23 +59,27 @@ class ValueFunction:
         self.values = values
         self.best_controls = best_controls
         self.info = dict(info or {})
-        self._controls = torch.as_tensor(problem.control_set(), dtype=torch.float64)
 
     # -- persistence ----------------------------------------------------------------------------
     def to_payload(self) -> dict:
+        """Plain data for the cache; ``values`` (in [0, 1]) quantised to 16 bits: a loaded solve differs
+        from the fresh one by at most ``VALUE_QUANTUM / 2`` (7.6e-6) at every node."""
         info = {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, bool))}
         return {
             "horizon": self.horizon,
             "dt": self.dt,
             "times_to_go": self.times_to_go,
-            "values": self.values,
+            "values": torch.round(self.values.float().clamp(0.0, 1.0) / VALUE_QUANTUM).to(torch.int32).to(torch.uint16),
             "best_controls": self.best_controls,
             "info": info,
         }
 
     @classmethod
     def from_payload(cls, payload: dict, problem, grid: OracleGrid) -> ValueFunction:
-        return cls(problem, grid, payload["horizon"], payload["dt"], payload["times_to_go"], payload["values"],
+        values = payload["values"]
+        if values.dtype == torch.uint16:
+            values = values.to(torch.int32).float() * VALUE_QUANTUM
+        return cls(problem, grid, payload["horizon"], payload["dt"], payload["times_to_go"], values,
                    payload["best_controls"], payload.get("info"))
 
     # -- snapshots --------------------------------------------------------------------------------
@@ -182,17 +190,23 @@ class ValueFunction:
         i0, a = self.grid.q_stencil(q)
         return torch.lerp(rows.gather(1, i0[:, None])[:, 0], rows.gather(1, i0[:, None] + 1)[:, 0], a)
 
-    def optimal_control(self, t, x, q, step: float | None = None):
+    def optimal_control(self, t, x, q, step: float | None = None, hold: bool = False):
         """The optimal control of eq. hjb_u; see :meth:`_optimal_control` (small batches single-threaded)."""
-        with _threads(1 if int(np.prod(np.shape(x)[:-1])) * len(self._controls) < 4096 else None):
-            return self._optimal_control(t, x, q, step)
+        with _threads(1 if int(np.prod(np.shape(x)[:-1])) * self.problem.n_controls() < 4096 else None):
+            return self._optimal_control(t, x, q, step, hold)
 
-    def _optimal_control(self, t, x, q, step: float | None = None):
+    def _optimal_control(self, t, x, q, step: float | None = None, hold: bool = False):
         """The optimal control of eq. hjb_u, ``argmax_u dV/dx f(x, u)``, by a one-step lookahead.
 
         For each control ``u`` of the problem's set the robot and its clarity are advanced by ``step``
-        (default: the solver's ``dt``) with the same dynamics and exact clarity step the solver used;
-        the control with the largest ``V(t + step, x+, q+)`` wins. ``x (B, n)`` or ``(n,)``, ``q (B,)``
+        (default: the solver's ``dt``) with the same dynamics and exact clarity steps along the path
+        (the solver's ``rate_samples`` sub-steps) the solver used;
+        the control with the largest ``V(t + step, x+, q+)`` wins. The candidates are the problem's fixed
+        control grid; ``hold=True`` adds the solver's hold controls (``PerceivabilityProblem.hold_controls``),
+        which a closed loop should not use: at a state just outside the sensing region's edge, ``V``
+        interpolated from the nodes does not see that the robot is outside, and holding parks it there
+        (on Fig. 3 it never entered the square), whereas the grid's controls chatter across the edge.
+        ``x (B, n)`` or ``(n,)``, ``q (B,)``
         or scalar, ``t`` scalar or ``(B,)``; returns controls ``(B, m)`` (or ``(m,)``) as numpy.
         """
         xt, qt = _as_tensor(x), _as_tensor(q)
@@ -204,18 +218,17 @@ class ValueFunction:
         h = torch.full((B,), self.dt if step is None else float(step), dtype=torch.float64)
         left = (self.horizon - tt).clamp(min=0.0)
         h = torch.where(left > 0, torch.minimum(h, left), h)
-        U = self._controls
+        U = self.problem.controls_at(self.grid.project(xt), hold)  # (n_u, B, m)
         n_u = len(U)
         X = xt[None].expand(n_u, B, -1).reshape(-1, xt.shape[-1])
-        Uu = U[:, None].expand(n_u, B, -1).reshape(-1, U.shape[-1])
+        Uu = U.reshape(-1, U.shape[-1])
         hh = h.repeat(n_u)[:, None]
         dyn = self.problem.dynamics
         foot = self.grid.project(dyn.step(X.clone(), Uu, hh))
-        mid = self.grid.project(dyn.step(X.clone(), Uu, 0.5 * hh))
-        gamma = self.problem.information_rate(mid)
-        q_next = clarity_step(qt.repeat(n_u), gamma, float(self.problem.Q), hh[:, 0])
+        rates = self.problem.path_rates(X, Uu, hh[:, 0], int(self.info.get("rate_samples", 1)), self.grid.project)
+        q_next = path_clarity(qt.repeat(n_u), rates, float(self.problem.Q), hh[:, 0])
         v = self._value((tt + h).repeat(n_u), foot, q_next).reshape(n_u, B)
-        u = U[v.argmax(0)].numpy()
+        u = U[v.argmax(0), torch.arange(B)].numpy()
         return u[0] if single else u
 
     def __repr__(self) -> str:
