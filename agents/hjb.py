@@ -21,12 +21,12 @@ class HJBPolicy(Policy):
     """Drive with the optimal control of the oracle's value ``V(t, x, q)`` (stateless).
 
     The observation's ``state``, ``clarity`` and ``time_to_go`` give ``(t, x, q)``; the control is the
-    argmax over the oracle's control set of a one-step lookahead on ``V``
+    argmax over the oracle's fixed control grid (not its per-state hold controls) of a one-step lookahead on ``V``
     (:meth:`~clarity_gym.oracle.ValueFunction.optimal_control`), returned as a normalised action.
 
     Keyword arguments: ``value_function`` (use this solve instead of solving), ``state_shape`` and
     ``q_points`` (oracle grid; defaults per vehicle in :data:`clarity_gym.envs.perceive.DEFAULT_ORACLE_GRIDS`),
-    ``settings`` (:class:`~clarity_gym.oracle.SolverSettings`), ``controls_per_axis``, ``cache``,
+    ``settings`` (:class:`~clarity_gym.oracle.SolverSettings`; default: dt ``config.oracle_dt(grid)``), ``controls_per_axis``, ``cache``,
     ``cache_dir``, ``progress``.
     """
 
