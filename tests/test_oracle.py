@@ -336,6 +336,8 @@ def test_hold_controls_cancel_the_current():
         PerceivabilityProblem(DubinsBoat(flow=OceanCurrent()), RegionSensor(), hold_controls=True)
     with pytest.raises(ValueError, match="rate_samples"):
         SolverSettings(rate_samples=0)
+    with pytest.raises(ValueError, match="dt"):  # None is only a placeholder for the task's default step
+        solve(si_problem(), OracleGrid((5, 5), BOX, 5), 1.0, SolverSettings(dt=None, progress=False), cache=False)
 
 
 def test_hold_controls_and_rate_samples_raise_the_value():

@@ -146,6 +146,13 @@ def test_config_builds_the_oracle_problem():
     g = cfg.oracle_grid()
     assert g.state_shape == (40, 40, 48) and g.q_points == 21 and g.periodic == (2,)
     assert PerceiveConfig().oracle_grid().state_shape == (100, 100)
+    # the default grids put the sensing square's edges on nodes
+    for axis, edges in ((0, (-1.0, 1.0)), (1, (1.0, 3.0))):
+        nodes = PerceiveConfig().oracle_grid().axis(axis)
+        assert all(np.abs(nodes - e).min() < 1e-12 for e in edges)
+    # Dubins: a full turn over one step moves one heading node; single integrator: the env's dt
+    assert cfg.oracle_dt(cfg.oracle_grid((40, 40, 24), 21)) == pytest.approx(2 * math.pi / 24)
+    assert PerceiveConfig().oracle_dt() == 0.05
 
 
 def test_perceive_command_end_to_end(tmp_path, capsys):
