@@ -309,11 +309,15 @@ def _solve(problem, grid, horizon, settings, progress=None):
                 lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
             G = torch.clamp(G, min=lo.index_select(0, cells), max=hi.index_select(0, cells))
         Vu = clarity_interp(G).view(n_u, n_x, n_q)  # in q at the exact q+ (cubic: clamped to the bracket)
-        V, arg = Vu.max(0)
+        keep = k % every == 0 or k == n_steps
+        if keep:  # the argmax only where a snapshot keeps it (max with indices is ~20x slower than amax)
+            V, arg = Vu.max(0)
+        else:
+            V = Vu.amax(0)
         # never above sensing at the largest rate all the time (exact, eq. closed_form_clarity): the cubic
         # interpolation in q, though clamped to its bracket, can accumulate ~1e-5 over many steps
         V = torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), k * dt).to(dtype)[None, :])
-        if k % every == 0 or k == n_steps:
+        if keep:
             taus.append(k * dt)
             snaps.append(V.cpu().clone())
             best.append(arg.to(torch.uint8 if n_u <= 256 else torch.int16).cpu())
