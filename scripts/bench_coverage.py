@@ -56,10 +56,15 @@ def main(argv=None):
     st = m.reset(np.random.default_rng(0))
     n = 5000
     t_map = timeit(lambda: update_clarity_map(st.q, 0.001, st.x, m.sensor, m.grid, 0.1), n)
-    gamma = m.sensor.information_rate(st.x[:, None, None, :], m.grid.centers()[None])
-    t_full = timeit(lambda: clarity_step(st.q, gamma, 0.001, 0.1), n)
-    print(f"clarity map update (windowed): {1e6 * t_map:.1f} us/step; full-map exact step: {1e6 * t_full:.1f} us/step "
-          f"(windowed is {t_full / t_map:.1f}x faster)")
+    centers = m.grid.centers()[None]
+
+    def full_map():  # the same update without the window: gamma and the exact step for every cell
+        gamma = m.sensor.information_rate(st.x[:, None, None, :], centers)
+        return clarity_step(st.q, gamma, 0.001, 0.1)
+
+    t_full = timeit(full_map, n)
+    print(f"clarity map update: windowed {1e6 * t_map:.1f} us/step, every cell {1e6 * t_full:.1f} us/step "
+          f"(ratio {t_full / t_map:.2f})")
     print(f"env step total: {1e6 / best:.1f} us/step")
     return best
 
