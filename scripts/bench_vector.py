@@ -34,7 +34,6 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import clarity_gym  # noqa: E402,F401
-from clarity_gym.envs.coverage_vector import ClarityCoverageVectorEnv  # noqa: E402
 
 ID = "ClarityCoverage-v0"
 BACKENDS = ("single", "sync", "numpy", "numpy64", "torch")
