@@ -22,6 +22,7 @@ __all__ = [
     "clarity_rate",
     "clarity_step",
     "clarity_decay",
+    "clarity_along_path",
     "closed_form_clarity",
     "steady_state_clarity",
     "time_to_clarity",
@@ -128,6 +129,17 @@ def clarity_decay(q, Q, dt):
     den = (Q * dt) * q
     den += 1.0
     return q / den
+
+
+def clarity_along_path(q, rates, Q, h):
+    """Clarity after ``h`` seconds along a path whose information rate is ``rates[..., j]`` on the j-th of
+    ``k = rates.shape[-1]`` equal sub-steps: :func:`clarity_step` composed sub-step by sub-step, so exact
+    for a rate that is constant on each sub-step. ``q`` broadcasts against ``rates[..., 0]``."""
+    k = rates.shape[-1]
+    h = h / k
+    for j in range(k):
+        q = clarity_step(q, rates[..., j], Q, h)
+    return q
 
 
 def closed_form_clarity(t, q0, C, R, Q):

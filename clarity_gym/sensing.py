@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ._backend import clamp_min, indicator, namespace
 
 __all__ = [
@@ -22,6 +24,7 @@ __all__ = [
     "CameraCone",
     "RegionSensor",
     "GaussianFootprint",
+    "rates_along_step",
 ]
 
 
@@ -211,3 +214,26 @@ class GaussianFootprint(Sensor):
         xp = namespace(x, p)
         d2 = _sqdist(x, p)
         return xp.where(d2 <= self.reach**2, self.gain * xp.exp(-0.5 * d2 / self.sigma**2), 0.0)
+
+
+def rates_along_step(rate, dynamics, x, u, h, samples: int, project=None):
+    """Information rates along the motion from ``x (B, n)`` under ``u (B, m)`` for ``h`` seconds (scalar
+    or ``(B,)``): ``rate`` (a function of the state, e.g. ``sensor.information_rate``) at the midpoints of
+    ``samples`` equal sub-steps, shape ``(B, samples)``.
+
+    The sub-step states come from ``dynamics.step`` (then ``project``, e.g. a clamp to the domain). A rate
+    that is an indicator of a region (Fig. 3's square) so enters a step by the share of the step spent
+    inside instead of one sample's all-or-nothing; :func:`clarity_gym.clarity.clarity_along_path` turns
+    these rates into clarity exactly.
+    """
+    xp = namespace(x)
+    if xp is np:
+        h = np.asarray(h, dtype=np.float64)
+    else:
+        h = xp.as_tensor(h, dtype=x.dtype, device=x.device)
+    h = h.reshape(-1, 1) if h.ndim else h
+    out = []
+    for j in range(samples):
+        xj = dynamics.step(x.copy() if xp is np else x.clone(), u, (j + 0.5) / samples * h)
+        out.append(rate(project(xj) if project is not None else xj))
+    return xp.stack(out, -1)

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..clarity import clarity_step
+from ..clarity import clarity_along_path
 from ..dynamics import Dynamics
-from ..sensing import Sensor
+from ..sensing import Sensor, rates_along_step
 
 __all__ = ["PerceivabilityProblem", "fingerprint", "path_clarity"]
 
@@ -180,20 +180,9 @@ class PerceivabilityProblem:
         return np.broadcast_to(np.asarray(g, dtype=np.float64), np.shape(x)[:-1])
 
     def path_rates(self, x: torch.Tensor, u: torch.Tensor, h, samples: int, project=None) -> torch.Tensor:
-        """Information rates along the path from ``x (B, n)`` under ``u (B, m)`` for ``h`` seconds (scalar
-        or ``(B,)``): ``gamma`` at the midpoints of ``samples`` equal sub-steps, ``(B, samples)``.
-
-        The positions come from ``dynamics.step`` (``project``, e.g. the grid's box clamp, applied to
-        each). A rate that is an indicator of a region (Fig. 3's square) then enters a step by the share
-        of the step spent inside instead of one sample's all-or-nothing (first order in ``h`` near edges).
-        """
-        h = torch.as_tensor(h, dtype=x.dtype, device=x.device)
-        h = h.reshape(-1, 1) if h.ndim else h
-        out = []
-        for j in range(samples):
-            xj = self.dynamics.step(x.clone(), u, (j + 0.5) / samples * h)
-            out.append(self.information_rate(project(xj) if project is not None else xj).to(x.dtype))
-        return torch.stack(out, -1)
+        """Information rates along the path from ``x (B, n)`` under ``u (B, m)`` for ``h`` seconds:
+        :func:`clarity_gym.sensing.rates_along_step` with this problem's rate and dynamics, ``(B, samples)``."""
+        return rates_along_step(self.information_rate, self.dynamics, x, u, h, samples, project)
 
     def fingerprint(self) -> dict:
         return {
@@ -205,13 +194,5 @@ class PerceivabilityProblem:
         }
 
 
-def path_clarity(q, rates: torch.Tensor, Q: float, h):
-    """Clarity after ``h`` seconds along a path with piecewise-constant ``rates (..., k)`` over ``k`` equal
-    sub-steps: the exact clarity step (``clarity_step``, eq. closed_form_clarity) composed sub-step by
-    sub-step, so exact for a rate that is constant on each sub-step. ``q`` broadcasts against
-    ``rates[..., 0]``; ``h`` scalar or broadcastable likewise."""
-    k = rates.shape[-1]
-    h = h / k
-    for j in range(k):
-        q = clarity_step(q, rates[..., j], Q, h)
-    return q
+#: The clarity step composed over sub-steps of piecewise-constant rate (the clarity core's function).
+path_clarity = clarity_along_path
