@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ..clarity import clarity_step
+from ..clarity import clarity_along_path
 from ..config import check_choice, check_number, check_pair
 from ..dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
-from ..sensing import ConstantNoise, RegionSensor
+from ..sensing import ConstantNoise, RegionSensor, rates_along_step
 from .base import ModelEnv, row_info
 from .rendering import PygameCanvas
 
@@ -53,6 +53,7 @@ class PerceiveConfig:
     q0: float = 0.0  #: initial clarity
     horizon: float = 10.0  #: T (s)
     dt: float = 0.05  #: s
+    rate_samples: int = 8  #: sub-steps per step at which the sensor is sampled (as the oracle does)
     q_star: float = 0.7  #: target clarity
     reward: str = "gain"  #: "gain" (per-step clarity increase) or "terminal" (q(T) at the last step)
     render_size: int = 400
@@ -80,6 +81,7 @@ class PerceiveConfig:
         check_number("q0", self.q0, low=0, high=1)
         check_number("horizon", self.horizon, low=0, low_open=True)
         check_number("dt", self.dt, low=0, low_open=True)
+        check_number("rate_samples", self.rate_samples, low=1, integer=True)
         check_number("q_star", self.q_star, low=0, high=1)
         check_number("render_size", self.render_size, low=16, integer=True)
         if self.start != "random":
@@ -189,6 +191,13 @@ class PerceiveModel:
             x[:, 2] = cfg.heading
         return PerceiveState(x, np.full(batch, float(cfg.q0)), np.zeros(batch, dtype=np.int64))
 
+    def _rate(self, x):
+        return np.broadcast_to(self.sensor.information_rate(x), x.shape[:-1])
+
+    def _keep_inside(self, x):
+        x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
+        return x
+
     def control(self, action: np.ndarray) -> np.ndarray:
         """Normalised action in ``[-1, 1]^m`` (clipped) to physical control: velocity ``max_speed * a``
         per axis (single integrator) or turn rate ``max_turn_rate * a`` (Dubins)."""
@@ -198,15 +207,16 @@ class PerceiveModel:
     def step(self, state: PerceiveState, action: np.ndarray):
         """Advance every env by ``dt``; returns ``(state, reward, terminated, truncated, metrics)``.
 
-        The sensor samples at the start of the step and its information rate ``gamma = C^2 / R`` is held
-        for ``dt`` (exact clarity step of eq. clarity_dynamics); the robot then moves (``dynamics.step``,
-        RK4 through the current) and is kept inside the domain.
+        The information rate ``gamma = C^2 / R`` is sampled at the midpoints of ``rate_samples`` equal
+        sub-steps of the robot's motion (``dynamics.step``, RK4 through the current, kept inside the
+        domain) and the clarity advanced exactly sub-step by sub-step (``clarity_along_path``): the same
+        model of a step as the oracle's, so the env's clarity and the oracle's value agree.
         """
         cfg = self.config
-        gamma = np.broadcast_to(self.sensor.information_rate(state.x), state.q.shape)
-        q = clarity_step(state.q, gamma, cfg.Q, cfg.dt)
-        x = self.dynamics.step(state.x.copy(), self.control(action), cfg.dt)
-        x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
+        u = self.control(action)
+        rates = rates_along_step(self._rate, self.dynamics, state.x, u, cfg.dt, int(cfg.rate_samples), self._keep_inside)
+        q = clarity_along_path(state.q, rates, cfg.Q, cfg.dt)
+        x = self._keep_inside(self.dynamics.step(state.x.copy(), u, cfg.dt))
         step = state.step + 1
         terminated = step >= cfg.n_steps
         if cfg.reward == "gain":
