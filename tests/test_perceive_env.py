@@ -185,3 +185,25 @@ def test_fig3_script_small(tmp_path, capsys):
     for r in res.values():
         assert 0.0 < r["qT"] < 1.0 and 0.0 < r["v0"] < 1.0
     assert "closed-loop q(T)" in capsys.readouterr().out
+
+
+def test_env_integrates_the_rate_along_a_step_that_crosses_the_square_edge():
+    """Half of this step lies inside the square: the env's clarity is the exact two-piece composition."""
+    import gymnasium as gym
+    import numpy as np
+    import pytest
+
+    from clarity_gym.clarity import clarity_step
+
+    kw = dict(current_shear=0.0, current_wy=0.0, start=(-1.05, 2.0), q0=0.2, dt=0.05)
+    env = gym.make("ClarityPerceive-v0", **kw)
+    env.reset(seed=0)
+    obs, *_ = env.step(np.array([1.0, 0.0], dtype=np.float32))  # 2 m/s: inside from t = 0.025 s on
+    exact = clarity_step(clarity_step(0.2, 0.0, 0.001, 0.025), 1.0, 0.001, 0.025)
+    assert float(obs["clarity"][0]) == pytest.approx(float(exact), abs=1e-7)
+    coarse = gym.make("ClarityPerceive-v0", rate_samples=1, **kw)  # one midpoint sample: all inside
+    coarse.reset(seed=0)
+    obs1, *_ = coarse.step(np.array([1.0, 0.0], dtype=np.float32))
+    assert float(obs1["clarity"][0]) == pytest.approx(float(clarity_step(0.2, 1.0, 0.001, 0.05)), abs=1e-7)
+    with pytest.raises(ValueError, match="rate_samples"):
+        gym.make("ClarityPerceive-v0", rate_samples=0)
