@@ -191,9 +191,6 @@ class PerceiveModel:
             x[:, 2] = cfg.heading
         return PerceiveState(x, np.full(batch, float(cfg.q0)), np.zeros(batch, dtype=np.int64))
 
-    def _rate(self, x):
-        return np.broadcast_to(self.sensor.information_rate(x), x.shape[:-1])
-
     def _keep_inside(self, x):
         x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
         return x
@@ -214,7 +211,7 @@ class PerceiveModel:
         """
         cfg = self.config
         u = self.control(action)
-        rates = rates_along_step(self._rate, self.dynamics, state.x, u, cfg.dt, int(cfg.rate_samples), self._keep_inside)
+        rates = rates_along_step(self.sensor.information_rate, self.dynamics, state.x, u, cfg.dt, int(cfg.rate_samples), self._keep_inside)
         q = clarity_along_path(state.q, rates, cfg.Q, cfg.dt)
         x = self._keep_inside(self.dynamics.step(state.x.copy(), u, cfg.dt))
         step = state.step + 1
