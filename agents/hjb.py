@@ -21,13 +21,16 @@ class HJBPolicy(Policy):
     """Drive with the optimal control of the oracle's value ``V(t, x, q)`` (stateless).
 
     The observation's ``state``, ``clarity`` and ``time_to_go`` give ``(t, x, q)``; the control is the
-    argmax over the oracle's fixed control grid (not its per-state hold controls) of a one-step lookahead on ``V``
-    (:meth:`~clarity_gym.oracle.ValueFunction.optimal_control`), returned as a normalised action.
+    first control of the best sequence of ``lookahead`` (default 2) controls from the oracle's fixed control
+    grid (not its per-state hold controls), each held for the solver's ``dt``, scored by ``V`` at the end
+    (:meth:`~clarity_gym.oracle.ValueFunction.optimal_control`), returned as a normalised action. A
+    two-step lookahead keeps the Dubins boat inside the sensing square's edge, where a one-step argmax on
+    the interpolated ``V`` rides just outside it (Fig. 3: closed-loop q(T) 0.740 against 0.701).
 
     Keyword arguments: ``value_function`` (use this solve instead of solving), ``state_shape`` and
     ``q_points`` (oracle grid; defaults per vehicle in :data:`clarity_gym.envs.perceive.DEFAULT_ORACLE_GRIDS`),
     ``settings`` (:class:`~clarity_gym.oracle.SolverSettings`; default: dt ``config.oracle_dt(grid)``), ``controls_per_axis``, ``cache``,
-    ``cache_dir``, ``progress``.
+    ``cache_dir``, ``progress``, ``lookahead`` (steps of the lookahead, >= 1).
     """
 
     def __init__(
@@ -44,8 +47,12 @@ class HJBPolicy(Policy):
         cache: bool = True,
         cache_dir=None,
         progress: bool | None = None,
+        lookahead: int = 2,
     ):
         super().__init__(observation_space, action_space, config)
+        if isinstance(lookahead, bool) or not isinstance(lookahead, (int, np.integer)) or lookahead < 1:
+            raise ValueError(f"hjb policy 'lookahead' must be a positive integer, got {lookahead!r}")
+        self.lookahead = int(lookahead)
         if not isinstance(config, PerceiveConfig):
             raise ValueError(f"the hjb policy needs a ClarityPerceive env (a PerceiveConfig), got {config!r}")
         if value_function is None:
@@ -62,5 +69,5 @@ class HJBPolicy(Policy):
         x = np.asarray(observation["state"], dtype=np.float64)
         q = np.asarray(observation["clarity"], dtype=np.float64).reshape(len(x))
         t = self.config.horizon - np.asarray(observation["time_to_go"], dtype=np.float64).reshape(len(x))
-        u = self.value_function.optimal_control(t, x, q)
+        u = self.value_function.optimal_control(t, x, q, depth=self.lookahead)
         return np.clip(u / self._u_high, -1.0, 1.0), state

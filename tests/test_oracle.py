@@ -164,18 +164,26 @@ def test_hjb_policy_closed_loop_is_certified(tmp_path):
     assert info["q"] > 0.7 and info["is_success"]  # the paper: the single integrator perceives q* = 0.7
 
 
-def test_hjb_policy_dubins_closed_loop_gains_clarity(tmp_path):
-    """Dubins boat on a coarse grid: the policy loops through the square (well above doing nothing:
-    q stays 0) and stays below the upper bound. Heading diffusion of coarse grids makes V optimistic
-    for this vehicle, so no lower-bound claim is made here (see scripts/fig3_perceive.py)."""
+def test_hjb_policy_dubins_closed_loop_is_certified(tmp_path):
+    """Dubins boat on 31 x 31 x 48 nodes (the square's edges on nodes, heading-exact dt): the policy's
+    two-step lookahead realises V(0, x0, q0) up to 0.01 and stays below the sensing-everywhere bound.
+    A one-step argmax rides just outside the square's edge, where V interpolated from the nodes is
+    optimistic, and falls short by about 0.04 (the ``lookahead=1`` run below)."""
     from agents import make_policy
 
     env = gym.make("ClarityPerceiveDubins-v0")
-    pol = make_policy("hjb", env, state_shape=(25, 25, 16), q_points=11, settings=SolverSettings(dt=0.2, progress=False, threads=1),
-                      cache_dir=tmp_path)
-    info = _closed_loop(env, pol)
     cfg = env.unwrapped.config
-    assert 0.3 < info["q"] <= float(closed_form_clarity(cfg.horizon, cfg.q0, cfg.C, cfg.R, cfg.Q))
+    shape = (31, 31, 48)
+    settings = SolverSettings(dt=cfg.oracle_dt(cfg.oracle_grid(shape)), progress=False, threads=1)
+    pol = make_policy("hjb", env, state_shape=shape, q_points=11, settings=settings, cache_dir=tmp_path)
+    info = _closed_loop(env, pol)
+    v0 = float(pol.value_function.value(0.0, np.array(cfg.start + (cfg.heading,)), cfg.q0))
+    upper = float(closed_form_clarity(cfg.horizon, cfg.q0, cfg.C, cfg.R, cfg.Q))
+    assert v0 - 0.01 <= info["q"] <= upper
+    one_step = make_policy("hjb", env, value_function=pol.value_function, lookahead=1)
+    assert _closed_loop(env, one_step)["q"] < info["q"] - 0.01
+    with pytest.raises(ValueError, match="lookahead"):
+        make_policy("hjb", env, value_function=pol.value_function, lookahead=0)
 
 
 # ------------------------------------------------------------------------------ bad input

@@ -190,45 +190,68 @@ class ValueFunction:
         i0, a = self.grid.q_stencil(q)
         return torch.lerp(rows.gather(1, i0[:, None])[:, 0], rows.gather(1, i0[:, None] + 1)[:, 0], a)
 
-    def optimal_control(self, t, x, q, step: float | None = None, hold: bool = False):
+    def optimal_control(self, t, x, q, step: float | None = None, hold: bool = False, depth: int = 2):
         """The optimal control of eq. hjb_u; see :meth:`_optimal_control` (small batches single-threaded)."""
-        with _threads(1 if int(np.prod(np.shape(x)[:-1])) * self.problem.n_controls() < 4096 else None):
-            return self._optimal_control(t, x, q, step, hold)
+        if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 1:
+            raise ValueError(f"lookahead depth must be a positive integer, got {depth!r}")
+        n = int(np.prod(np.shape(x)[:-1])) * self.problem.n_controls() ** int(depth)
+        with _threads(1 if n < 4096 else None):
+            return self._optimal_control(t, x, q, step, hold, int(depth))
 
-    def _optimal_control(self, t, x, q, step: float | None = None, hold: bool = False):
-        """The optimal control of eq. hjb_u, ``argmax_u dV/dx f(x, u)``, by a one-step lookahead.
+    def _optimal_control(self, t, x, q, step: float | None = None, hold: bool = False, depth: int = 2):
+        """The optimal control of eq. hjb_u, ``argmax_u dV/dx f(x, u)``, by a lookahead of ``depth`` steps.
 
-        For each control ``u`` of the problem's set the robot and its clarity are advanced by ``step``
-        (default: the solver's ``dt``) with the same dynamics and exact clarity steps along the path
-        (the solver's ``rate_samples`` sub-steps) the solver used;
-        the control with the largest ``V(t + step, x+, q+)`` wins. The candidates are the problem's fixed
-        control grid; ``hold=True`` adds the solver's hold controls (``PerceivabilityProblem.hold_controls``),
+        Every sequence of ``depth`` controls from the problem's set is played for ``step`` seconds each
+        (default: the solver's ``dt``; never past the horizon) with the same dynamics and exact clarity
+        steps along the path (the solver's ``rate_samples`` sub-steps) the solver used; the first control
+        of the sequence with the largest ``V(t + depth * step, x+, q+)`` wins. ``depth = 1`` is the
+        one-step argmax of the dynamic-programming step itself. A longer lookahead scores the clarity
+        gained inside a sensing region exactly for longer before leaning on ``V`` interpolated from the
+        nodes, which smooths the value's ridge along the region's edge: there a one-step argmax rides
+        just outside the edge (Fig. 3's Dubins boat: closed-loop q(T) 0.701 against V = 0.746 at depth 1,
+        0.740 at depth 2; see the README's "Perceivability").
+        ``hold=True`` adds the solver's hold controls (``PerceivabilityProblem.hold_controls``),
         which a closed loop should not use: at a state just outside the sensing region's edge, ``V``
         interpolated from the nodes does not see that the robot is outside, and holding parks it there
         (on Fig. 3 it never entered the square), whereas the grid's controls chatter across the edge.
-        ``x (B, n)`` or ``(n,)``, ``q (B,)``
-        or scalar, ``t`` scalar or ``(B,)``; returns controls ``(B, m)`` (or ``(m,)``) as numpy.
+        ``x (B, n)`` or ``(n,)``, ``q (B,)`` or scalar, ``t`` scalar or ``(B,)``; returns controls
+        ``(B, m)`` (or ``(m,)``) as numpy.
         """
         xt, qt = _as_tensor(x), _as_tensor(q)
         single = xt.ndim == 1
         xt = xt.reshape(-1, xt.shape[-1])
-        B = len(xt)
+        B, n = xt.shape
         qt = qt.expand(B) if qt.ndim == 0 else qt.reshape(B)
         tt = _as_tensor(t).expand(B) if _as_tensor(t).ndim == 0 else _as_tensor(t).reshape(B)
-        h = torch.full((B,), self.dt if step is None else float(step), dtype=torch.float64)
-        left = (self.horizon - tt).clamp(min=0.0)
-        h = torch.where(left > 0, torch.minimum(h, left), h)
-        U = self.problem.controls_at(self.grid.project(xt), hold)  # (n_u, B, m)
-        n_u = len(U)
-        X = xt[None].expand(n_u, B, -1).reshape(-1, xt.shape[-1])
-        Uu = U.reshape(-1, U.shape[-1])
-        hh = h.repeat(n_u)[:, None]
-        dyn = self.problem.dynamics
-        foot = self.grid.project(dyn.step(X.clone(), Uu, hh))
-        rates = self.problem.path_rates(X, Uu, hh[:, 0], int(self.info.get("rate_samples", 1)), self.grid.project)
-        q_next = path_clarity(qt.repeat(n_u), rates, float(self.problem.Q), hh[:, 0])
-        v = self._value((tt + h).repeat(n_u), foot, q_next).reshape(n_u, B)
-        u = U[v.argmax(0), torch.arange(B)].numpy()
+        h = self.dt if step is None else float(step)
+        dyn, project = self.problem.dynamics, self.grid.project
+        samples, Q = int(self.info.get("rate_samples", 1)), float(self.problem.Q)
+        U0 = self.problem.controls_at(project(xt), hold)  # (n_u, B, m): the first control's candidates
+        n_u = len(U0)
+        S = n_u**depth  # sequences, first control slowest: sequence s starts with control s // n_u**(depth-1)
+        X = xt.repeat(S, 1)  # row s * B + b: sequence s from state b
+        Qs, T = qt.repeat(S), tt.repeat(S)
+        digits = torch.arange(S)
+        for d in range(depth):
+            k = (digits // n_u ** (depth - 1 - d)) % n_u  # this step's control index of each sequence
+            U = U0 if d == 0 else self.problem.controls_at(project(X), hold).reshape(n_u, S, B, -1)
+            if d == 0:
+                u = U[k].reshape(S * B, -1)
+            else:
+                u = U[k, torch.arange(S)].reshape(S * B, -1)
+            hh = torch.minimum(torch.full_like(T, h), (self.horizon - T).clamp(min=0.0))
+            live = hh > 0
+            if not bool(live.any()):
+                break
+            rates = self.problem.path_rates(X[live], u[live], hh[live], samples, project)
+            Qs = Qs.clone()
+            Qs[live] = path_clarity(Qs[live], rates, Q, hh[live])
+            X = X.clone()
+            X[live] = project(dyn.step(X[live].clone(), u[live], hh[live, None]))
+            T = T + hh
+        v = self._value(T, X, Qs).reshape(S, B)
+        first = v.argmax(0) // n_u ** (depth - 1)
+        u = U0[first, torch.arange(B)].numpy()
         return u[0] if single else u
 
     def __repr__(self) -> str:
