@@ -161,3 +161,20 @@ def test_dict_maps_round_trip_for_the_benchmark_variant():
     assert q.shape == qt.shape == (32, 32)
     obs2, _ = env.reset(seed=1)
     assert not np.array_equal(obs["target"], obs2["target"])  # a new random target map per episode
+
+
+def test_ego_pool_sets_the_pooled_blocks_and_rejects_bad_values():
+    """``ego_pool`` picks the pooled maps' blocks (the full map at the grid's shape); bad values name the key."""
+    env = gym.make("ClarityCoverageDecay-v0", obs_type="ego", ego_pool=(32, 32))
+    assert env.observation_space["global_deficit"].shape == (32 * 32,)
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    u = env.unwrapped
+    deficit = np.maximum(u._state.q_target - u._state.q, 0.0).reshape(-1)
+    np.testing.assert_allclose(obs["global_deficit"], deficit, rtol=1e-5, atol=1e-7)
+    assert gym.make("ClarityCoverageDecay-v0", obs_type="ego", ego_pool=(8, 4)).observation_space["global_target"].shape == (32,)
+    for bad in [(0, 4), (2.5, 4), (4,), "big"]:
+        with pytest.raises(ValueError, match="ego_pool"):
+            CoverageConfig(obs_type="ego", ego_pool=bad)
+    with pytest.raises(ValueError, match="ego_pool"):
+        env.reset(options={"ego_pool": (8, 8)})  # fixes the spaces

@@ -23,7 +23,7 @@ from .base import ModelEnv, row_info
 __all__ = ["CoverageConfig", "CoverageModel", "CoverageState", "ClarityCoverageEnv", "obs_maps", "coverage_metrics"]
 
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
-SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type"})
+SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type", "ego_pool"})
 #: Keys used only by ``reset`` (the initial state and the target map): they may differ between the envs
 #: of one batch (:meth:`CoverageModel.reset_many`); every other key is shared by the batch.
 RESET_KEYS = frozenset({"start", "heading", "target", "target_kwargs", "q0"})
@@ -51,6 +51,7 @@ class CoverageConfig:
     horizon: float = 50.0  #: s
     dt: float = 0.1  #: s
     obs_type: str = "dict"
+    ego_pool: tuple[int, int] = (16, 16)  #: ``obs_type="ego"``: blocks of the pooled global maps (at most the grid)
     terminate_at_target: bool = True
     trail_length: int = 500  #: rendered trail, in steps
     render_size: int = 400  #: rgb_array frames are (render_size, render_size, 3)
@@ -65,6 +66,10 @@ class CoverageConfig:
         check_choice("dynamics", self.dynamics, {"single_integrator", "dubins"})
         check_choice("sensor", self.sensor, {"disk", "gaussian"})
         check_choice("obs_type", self.obs_type, set(OBS_TYPES))
+        pool = check_pair("ego_pool", self.ego_pool, low=1)
+        for v in pool:
+            check_number("ego_pool", v, low=1, integer=True)
+        object.__setattr__(self, "ego_pool", tuple(int(v) for v in pool))
         check_number("max_speed", self.max_speed, low=0, low_open=True)
         check_number("max_turn_rate", self.max_turn_rate, low=0, low_open=True)
         check_number("footprint_radius", self.footprint_radius, low=0, low_open=True)

@@ -14,7 +14,7 @@ driven from the ``dict`` observation, see :func:`ego_from_dict`):
 
 Arrays are flattened in C order of ``[ix, iy]``. ``w = 2 r + 1`` with ``r = ceil(2 * footprint_radius /
 cell width)`` cells; pooling to ``(16, 16)`` blocks (fewer when the grid is smaller), blocks split the cells as
-evenly as ``round(linspace)`` allows. numpy arrays or torch tensors (the model's backend).
+evenly as ``round(linspace)`` allows; the config key ``ego_pool`` sets the blocks. numpy arrays or torch tensors (the model's backend).
 """
 
 from __future__ import annotations
@@ -26,8 +26,6 @@ from gymnasium import spaces
 
 __all__ = ["EgoObservation", "ego_from_dict", "ego_layout"]
 
-#: Pooled global map shape (at most the grid shape).
-POOL_SHAPE = (16, 16)
 #: Half-width of the local window, in footprint radii.
 LOCAL_REACH = 2.0
 
@@ -37,7 +35,7 @@ def ego_layout(config) -> tuple[int, tuple[int, int]]:
     grid = config.grid
     cell = min(grid.cell_size)
     r = max(1, int(math.ceil(LOCAL_REACH * config.footprint_radius / cell - 1e-9)))
-    pool = tuple(min(p, n) for p, n in zip(POOL_SHAPE, grid.shape))
+    pool = tuple(min(p, n) for p, n in zip(config.ego_pool, grid.shape))
     return r, pool
 
 
