@@ -21,7 +21,12 @@ from .base import Policy
 __all__ = ["SB3Policy", "make_ppo", "make_sac", "config_differences"]
 
 
-def config_differences(a, b, ignore=("obs_type",)) -> list[str]:
+#: Config fields that only shape the observation: a model may run in an env that differs in them (the
+#: coverage ``dict`` observation is converted to the model's ``ego`` one).
+OBS_FIELDS = ("obs_type", "ego_pool")
+
+
+def config_differences(a, b, ignore=OBS_FIELDS) -> list[str]:
     """Names of the dataclass fields in which configs ``a`` and ``b`` differ (arrays compared by value)."""
     out = []
     for f in dataclasses.fields(a):
@@ -56,6 +61,7 @@ class SB3Policy(Policy):
         self.env_id = getattr(self.model, "clarity_env_id", None)
         self.env_kwargs = dict(getattr(self.model, "clarity_env_kwargs", {}) or {})
         self._ego_model = None
+        self._trained_config = None
         self._check_task(config)
         mspace = self.model.observation_space
         if _same_space(mspace, observation_space):
@@ -63,7 +69,8 @@ class SB3Policy(Policy):
         elif _is_coverage_dict(observation_space) and self.env_kwargs.get("obs_type") == "ego":
             from clarity_gym.envs.coverage import CoverageModel
 
-            self._ego_model = CoverageModel(dataclasses.replace(config, obs_type="ego"))
+            pool = getattr(self._trained_config, "ego_pool", None) or self.env_kwargs.get("ego_pool", config.ego_pool)
+            self._ego_model = CoverageModel(dataclasses.replace(config, obs_type="ego", ego_pool=tuple(pool)))
             if not _same_space(self._ego_model.observation_space(), mspace):
                 raise ValueError(f"{p}: the model's observation space {mspace} does not fit this env's ego observation")
             self._convert = "ego_from_dict"
@@ -73,7 +80,7 @@ class SB3Policy(Policy):
             raise ValueError(f"{p}: model action shape {self.model.action_space.shape} != env's {action_space.shape}")
 
     def _check_task(self, config):
-        """The env this policy runs in must be the task the model was trained on (up to ``obs_type``)."""
+        """The env this policy runs in must be the task the model was trained on (up to :data:`OBS_FIELDS`)."""
         if self.env_id is None or config is None or not dataclasses.is_dataclass(config):
             return
         import gymnasium as gym
@@ -85,6 +92,7 @@ class SB3Policy(Policy):
         env.close()
         if trained is None or type(trained) is not type(config):
             raise ValueError(f"{self.path}: trained on {self.env_id}, whose config type differs from this env's")
+        self._trained_config = trained
         diff = config_differences(config, trained)
         if diff:
             detail = ", ".join(f"{k}: env {getattr(config, k)!r} vs model {getattr(trained, k)!r}" for k in diff)

@@ -64,6 +64,26 @@ def test_ego_model_runs_from_the_dict_observation(trained):
     np.testing.assert_allclose(acts[0], trained.model.predict({k: v[0] for k, v in ego_from_dict(model, batch).items()}, deterministic=True)[0], atol=1e-6)
 
 
+def test_model_with_its_own_pooling_runs_in_any_coverage_observation(tmp_path):
+    """A model trained with ``ego_pool=(8, 8)`` runs in the default env (dict or ego with 16 x 16 blocks):
+    the policy builds the model's own ego observation from the dict one; the task itself must match."""
+    run = train("ClarityCoverageDecay-v0", "ppo", 1024, seed=2, out_dir=tmp_path, hyperparams=SMALL, progress=False,
+                env_kwargs={"ego_pool": (8, 8)})
+    assert run.model.observation_space["global_deficit"].shape == (64,)
+    own = gym.make("ClarityCoverageDecay-v0", obs_type="ego", ego_pool=(8, 8))
+    dict_env = gym.make("ClarityCoverageDecay-v0")
+    policy = make_policy(f"ppo:{run.model_path}", dict_env)
+    od, _ = dict_env.reset(seed=4)
+    oe, _ = own.reset(seed=4)
+    for _ in range(10):
+        got, _ = policy.predict(od)
+        np.testing.assert_allclose(got, run.model.predict(oe, deterministic=True)[0], atol=1e-5)
+        od, *_ = dict_env.step(got)
+        oe, *_ = own.step(got)
+    with pytest.raises(ValueError, match="observation space"):  # ego with other blocks cannot be converted
+        make_policy(f"ppo:{run.model_path}", gym.make("ClarityCoverageDecay-v0", obs_type="ego"))
+
+
 def test_policy_refuses_another_task(trained):
     env = gym.make("ClarityCoverageDecay-v0", Q=0.05)
     with pytest.raises(ValueError, match="'Q'|Q: env 0.05"):
