@@ -26,6 +26,7 @@ def trained(tmp_path_factory):
 def test_train_writes_model_logs_checkpoints(trained):
     assert trained.model_path.exists() and trained.steps == 2048 and not trained.interrupted
     assert (trained.out_dir / "progress.csv").exists()
+    assert list(trained.out_dir.glob("events.out.tfevents.*"))  # TensorBoard logs (tensorboard is a test extra)
     info = json.loads((trained.out_dir / "train.json").read_text())
     assert info["env_id"] == "ClarityCoverageDecay-v0" and info["env_kwargs"] == {"obs_type": "ego"}
     assert info["n_envs"] == 8 and info["seed"] == 3
