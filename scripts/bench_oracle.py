@@ -39,9 +39,9 @@ SAMPLES = {
 #: vehicle -> (state nodes, clarity nodes, dt; None: heading spacing / max turn rate)
 BENCH = {"single_integrator": ((100, 100), 51, 0.05), "dubins": ((40, 40, 24), 21, None)}
 #: vehicle -> (state nodes, clarity nodes, dt, controls per axis, rate samples) of the reference
-#: (Dubins: 4x the headings, heading-exact dt; a spatially finer 79 x 79 x 96 grid needs > 15 GB to
-#: precompute. 79 x 79 x 48 vs 40 x 40 x 48 differ by <= 0.0036 at the samples, see the README.)
-REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16), "dubins": ((40, 40, 96), 21, None, 3, 8)}
+#: (Dubins: twice the nodes in x and 4x the headings, heading-exact dt 0.065 s: 6 min, 3.6 GB to
+#: precompute; it still differs by up to 0.005 from 40 x 40 x 96 and from 79 x 79 x 48, see the README.)
+REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16), "dubins": ((79, 79, 96), 21, None, 3, 8)}
 TARGET_S = {"single_integrator": 15.0, "dubins": 20.0}
 TARGET_ERR = 2e-3
 
