@@ -220,7 +220,7 @@ class ValueFunction:
         xt, qt = _as_tensor(x), _as_tensor(q)
         single = xt.ndim == 1
         xt = xt.reshape(-1, xt.shape[-1])
-        B, n = xt.shape
+        B = len(xt)
         qt = qt.expand(B) if qt.ndim == 0 else qt.reshape(B)
         tt = _as_tensor(t).expand(B) if _as_tensor(t).ndim == 0 else _as_tensor(t).reshape(B)
         h = self.dt if step is None else float(step)
