@@ -138,6 +138,28 @@ def test_dubins_heading_is_periodic():
         solve(cfg.make_problem(), OracleGrid((5, 5, 6), (*BOX, (-math.pi, math.pi)), 5), 1.0, FAST, cache=False)
 
 
+def test_lookahead_controls_batch_like_rows_and_respect_the_horizon(fig3_small):
+    """``optimal_control`` at any depth: a batch gives each row's own answer; controls are from the
+    problem's set; within one step of T a deeper lookahead is the one-step argmax (no time is left
+    for a second step); a bad depth is refused by name."""
+    cfg, vf = fig3_small
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-2.5, 2.5, (6, 2))
+    q = rng.uniform(0.0, 0.8, 6)
+    t = rng.uniform(0.0, 9.5, 6)
+    U = vf.problem.control_set()
+    for depth in (1, 2, 3):
+        batch = vf.optimal_control(t, x, q, depth=depth)
+        rows = np.stack([vf.optimal_control(t[i], x[i], q[i], depth=depth) for i in range(6)])
+        np.testing.assert_array_equal(batch, rows)
+        assert all(np.any(np.all(np.isclose(U, u), 1)) for u in batch)
+    late = np.full(6, 10.0 - 0.5 * vf.dt)
+    np.testing.assert_array_equal(vf.optimal_control(late, x, q, depth=3), vf.optimal_control(late, x, q, depth=1))
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="depth"):
+            vf.optimal_control(0.0, x[0], 0.1, depth=bad)
+
+
 # ------------------------------------------------------------------------------ closed loop
 def _closed_loop(env, pol):
     obs, info = env.reset(seed=0)
