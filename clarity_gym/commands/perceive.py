@@ -30,22 +30,6 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
-def parse_kv(items) -> dict:
-    """``["horizon=8", "start=(0,1)"]`` -> ``{"horizon": 8, "start": (0, 1)}`` (Python literals, else strings)."""
-    import ast
-
-    out = {}
-    for item in items:
-        key, eq, text = item.partition("=")
-        if not eq or not key:
-            raise ValueError(f"expected KEY=VALUE, got {item!r}")
-        try:
-            out[key] = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            out[key] = text
-    return out
-
-
 def parse_grid(text):
     if text is None:
         return None
@@ -102,10 +86,11 @@ def run(args) -> int:
     import clarity_gym  # noqa: F401
     from agents.hjb import HJBPolicy
 
+    from ..evaluation import parse_env_kwargs
     from ..oracle import SolverSettings
 
     try:
-        overrides = parse_kv(args.env_kwargs)
+        overrides = parse_env_kwargs(args.env_kwargs)
         if args.q_star is not None:
             overrides["q_star"] = args.q_star
         env = gym.make(VEHICLES[args.vehicle], **overrides)
