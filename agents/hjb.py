@@ -11,6 +11,7 @@ import numpy as np
 
 from clarity_gym.envs.perceive import PerceiveConfig
 from clarity_gym.oracle import SolverSettings, ValueFunction, solve
+from clarity_gym.oracle.value import check_depth
 
 from .base import Policy
 
@@ -50,9 +51,7 @@ class HJBPolicy(Policy):
         lookahead: int = 2,
     ):
         super().__init__(observation_space, action_space, config)
-        if isinstance(lookahead, bool) or not isinstance(lookahead, (int, np.integer)) or lookahead < 1:
-            raise ValueError(f"hjb policy 'lookahead' must be a positive integer, got {lookahead!r}")
-        self.lookahead = int(lookahead)
+        self.lookahead = check_depth(lookahead)
         if not isinstance(config, PerceiveConfig):
             raise ValueError(f"the hjb policy needs a ClarityPerceive env (a PerceiveConfig), got {config!r}")
         if value_function is None:

@@ -192,11 +192,10 @@ class ValueFunction:
 
     def optimal_control(self, t, x, q, step: float | None = None, hold: bool = False, depth: int = 2):
         """The optimal control of eq. hjb_u; see :meth:`_optimal_control` (small batches single-threaded)."""
-        if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 1:
-            raise ValueError(f"lookahead depth must be a positive integer, got {depth!r}")
-        n = int(np.prod(np.shape(x)[:-1])) * self.problem.n_controls() ** int(depth)
+        depth = check_depth(depth)
+        n = int(np.prod(np.shape(x)[:-1])) * self.problem.n_controls() ** depth
         with _threads(1 if n < 4096 else None):
-            return self._optimal_control(t, x, q, step, hold, int(depth))
+            return self._optimal_control(t, x, q, step, hold, depth)
 
     def _optimal_control(self, t, x, q, step: float | None = None, hold: bool = False, depth: int = 2):
         """The optimal control of eq. hjb_u, ``argmax_u dV/dx f(x, u)``, by a lookahead of ``depth`` steps.
@@ -226,37 +225,37 @@ class ValueFunction:
         h = self.dt if step is None else float(step)
         dyn, project = self.problem.dynamics, self.grid.project
         samples, Q = int(self.info.get("rate_samples", 1)), float(self.problem.Q)
-        U0 = self.problem.controls_at(project(xt), hold)  # (n_u, B, m): the first control's candidates
-        n_u = len(U0)
-        S = n_u**depth  # sequences, first control slowest: sequence s starts with control s // n_u**(depth-1)
-        X = xt.repeat(S, 1)  # row s * B + b: sequence s from state b
-        Qs, T = qt.repeat(S), tt.repeat(S)
-        digits = torch.arange(S)
+        n_u = len(self.problem.controls_at(project(xt[:1]), hold))
+        S = n_u**depth  # control sequences; row s * B + b plays sequence s from state b
+        X, Qs, T = xt.repeat(S, 1), qt.repeat(S), tt.repeat(S)
+        rows = torch.arange(S * B)
         for d in range(depth):
-            k = (digits // n_u ** (depth - 1 - d)) % n_u  # this step's control index of each sequence
-            U = U0 if d == 0 else self.problem.controls_at(project(X), hold).reshape(n_u, S, B, -1)
+            k = (rows // B) // n_u ** (depth - 1 - d) % n_u  # this step's control index of each row
+            u = self.problem.controls_at(project(X), hold)[k, rows]  # (S * B, m)
             if d == 0:
-                u = U[k].reshape(S * B, -1)
-            else:
-                u = U[k, torch.arange(S)].reshape(S * B, -1)
+                first = u
             hh = torch.minimum(torch.full_like(T, h), (self.horizon - T).clamp(min=0.0))
             live = hh > 0
             if not bool(live.any()):
                 break
             rates = self.problem.path_rates(X[live], u[live], hh[live], samples, project)
-            Qs = Qs.clone()
             Qs[live] = path_clarity(Qs[live], rates, Q, hh[live])
-            X = X.clone()
-            X[live] = project(dyn.step(X[live].clone(), u[live], hh[live, None]))
+            X[live] = project(dyn.step(X[live], u[live], hh[live, None]))
             T = T + hh
-        v = self._value(T, X, Qs).reshape(S, B)
-        first = v.argmax(0) // n_u ** (depth - 1)
-        u = U0[first, torch.arange(B)].numpy()
+        best = self._value(T, X, Qs).reshape(S, B).argmax(0)  # best sequence per state
+        u = first.reshape(S, B, -1)[best, torch.arange(B)].numpy()
         return u[0] if single else u
 
     def __repr__(self) -> str:
         return (f"ValueFunction(grid={self.grid.shape}, horizon={self.horizon}, dt={self.dt:.4g}, "
                 f"snapshots={len(self.times_to_go)})")
+
+
+def check_depth(depth) -> int:
+    """A lookahead depth (steps, an integer >= 1) as an ``int``; else ``ValueError``."""
+    if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 1:
+        raise ValueError(f"lookahead depth must be a positive integer, got {depth!r}")
+    return int(depth)
 
 
 def _check_q_star(q_star):
