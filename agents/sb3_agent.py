@@ -61,15 +61,14 @@ class SB3Policy(Policy):
         self.env_id = getattr(self.model, "clarity_env_id", None)
         self.env_kwargs = dict(getattr(self.model, "clarity_env_kwargs", {}) or {})
         self._ego_model = None
-        self._trained_config = None
-        self._check_task(config)
+        trained = self._check_task(config)
         mspace = self.model.observation_space
         if _same_space(mspace, observation_space):
             self._convert = None
         elif _is_coverage_dict(observation_space) and self.env_kwargs.get("obs_type") == "ego":
             from clarity_gym.envs.coverage import CoverageModel
 
-            pool = getattr(self._trained_config, "ego_pool", None) or self.env_kwargs.get("ego_pool", config.ego_pool)
+            pool = trained.ego_pool if trained is not None else self.env_kwargs.get("ego_pool", config.ego_pool)
             self._ego_model = CoverageModel(dataclasses.replace(config, obs_type="ego", ego_pool=tuple(pool)))
             if not _same_space(self._ego_model.observation_space(), mspace):
                 raise ValueError(f"{p}: the model's observation space {mspace} does not fit this env's ego observation")
@@ -80,9 +79,10 @@ class SB3Policy(Policy):
             raise ValueError(f"{p}: model action shape {self.model.action_space.shape} != env's {action_space.shape}")
 
     def _check_task(self, config):
-        """The env this policy runs in must be the task the model was trained on (up to :data:`OBS_FIELDS`)."""
+        """The env this policy runs in must be the task the model was trained on (up to :data:`OBS_FIELDS`);
+        returns the training env's config (``None`` when the model or the env does not say)."""
         if self.env_id is None or config is None or not dataclasses.is_dataclass(config):
-            return
+            return None
         import gymnasium as gym
 
         import clarity_gym  # noqa: F401
@@ -92,11 +92,11 @@ class SB3Policy(Policy):
         env.close()
         if trained is None or type(trained) is not type(config):
             raise ValueError(f"{self.path}: trained on {self.env_id}, whose config type differs from this env's")
-        self._trained_config = trained
         diff = config_differences(config, trained)
         if diff:
             detail = ", ".join(f"{k}: env {getattr(config, k)!r} vs model {getattr(trained, k)!r}" for k in diff)
             raise ValueError(f"{self.path}: env config differs from the model's training env ({self.env_id}) in {detail}")
+        return trained
 
     def act(self, observation, state, deterministic: bool = True):
         if self._convert == "ego_from_dict":
