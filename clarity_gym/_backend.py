@@ -72,3 +72,8 @@ def indicator(cond, value: float, like):
         dtype = like.dtype if getattr(like, "is_floating_point", lambda: False)() else torch.get_default_dtype()
         return cond.to(dtype) * value
     return np.where(cond, float(value), 0.0)
+
+
+def to_numpy(a) -> np.ndarray:
+    """``a`` as a numpy array (a torch tensor is detached and moved to the CPU)."""
+    return a.detach().cpu().numpy() if type(a).__module__.startswith("torch") else np.asarray(a)

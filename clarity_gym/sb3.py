@@ -19,14 +19,12 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from stable_baselines3.common.vec_env import VecEnv
 
+from ._backend import to_numpy
+
 __all__ = ["SB3VecEnv", "make_sb3_vec_env"]
 
 #: Keys of a Gymnasium same-step info that are not per-env info entries.
 _FINAL_KEYS = ("final_obs", "_final_obs", "final_info", "_final_info")
-
-
-def _to_numpy(a):
-    return a.detach().cpu().numpy() if type(a).__module__.startswith("torch") else np.asarray(a)
 
 
 def _split_infos(infos: dict, n: int) -> list[dict[str, Any]]:
@@ -35,13 +33,13 @@ def _split_infos(infos: dict, n: int) -> list[dict[str, Any]]:
     for k, v in infos.items():
         if k.startswith("_") or k in _FINAL_KEYS:
             continue
-        mask = _to_numpy(infos.get(f"_{k}", np.ones(n, dtype=bool)))
+        mask = to_numpy(infos.get(f"_{k}", np.ones(n, dtype=bool)))
         if isinstance(v, dict):
             sub = _split_infos(v, n)
             for i in np.flatnonzero(mask):
                 out[i][k] = sub[i]
             continue
-        v = _to_numpy(v)
+        v = to_numpy(v)
         for i in np.flatnonzero(mask):
             out[i][k] = v[i].item() if v.dtype != object and v[i].ndim == 0 else v[i]
     return out
@@ -86,7 +84,7 @@ class SB3VecEnv(VecEnv):
 
     def step_wait(self):
         obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
-        terminated, truncated = _to_numpy(terminated), _to_numpy(truncated)
+        terminated, truncated = to_numpy(terminated), to_numpy(truncated)
         dones = terminated | truncated
         step_infos = _split_infos(infos, self.num_envs)
         if dones.any():
@@ -98,7 +96,7 @@ class SB3VecEnv(VecEnv):
                 step_infos[i]["terminal_observation"] = self._obs(final_obs[i])
         for i, info in enumerate(step_infos):
             info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-        return self._obs(obs), _to_numpy(rewards).astype(np.float32), dones, step_infos
+        return self._obs(obs), to_numpy(rewards).astype(np.float32), dones, step_infos
 
     def close(self) -> None:
         self.venv.close()
@@ -131,8 +129,8 @@ class SB3VecEnv(VecEnv):
     @staticmethod
     def _obs(obs):
         if isinstance(obs, dict):
-            return {k: _to_numpy(v) for k, v in obs.items()}
-        return _to_numpy(obs)
+            return {k: to_numpy(v) for k, v in obs.items()}
+        return to_numpy(obs)
 
 
 def make_sb3_vec_env(env_id: str = "ClarityCoverage-v0", num_envs: int = 8, **kwargs) -> SB3VecEnv:

@@ -18,6 +18,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from .._backend import to_numpy
 from ..config import from_overrides
 from .coverage import RESET_KEYS, SPACE_KEYS, ClarityCoverageEnv, CoverageConfig, CoverageModel, CoverageState
 
@@ -240,7 +241,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is not None:
-            mask = self._to_numpy(mask)
+            mask = to_numpy(mask)
             if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {mask!r}")
             if not mask.any():
@@ -299,13 +300,13 @@ class ClarityCoverageVectorEnv(VectorEnv):
                 t_idx = self._index(restart)
                 rewards[t_idx], terminated[t_idx], truncated[t_idx] = 0.0, False, False
             obs = self._observe()
-            done = self._to_numpy(terminated | truncated)
+            done = to_numpy(terminated | truncated)
             self._autoreset = done
             self._record_trail(restart)
             infos = self._infos(metrics, rewards, None)
         else:  # SAME_STEP
             obs = self._observe()
-            done = self._to_numpy(terminated | truncated)
+            done = to_numpy(terminated | truncated)
             idx = np.flatnonzero(done)
             infos = {}
             if len(idx):
@@ -342,7 +343,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
         if self._viewer is None:
             self._viewer = CoverageViewer(self.config.render_size, "rgb_array", self.metadata["render_fps"])
         state = self._gather(np.arange(self.num_envs))
-        x, q, qt = (self._to_numpy(getattr(state, f)) for f in ("x", "q", "q_target"))
+        x, q, qt = (to_numpy(getattr(state, f)) for f in ("x", "q", "q_target"))
         L = len(self._trail)
         frames = []
         for i in range(self.num_envs):
@@ -363,7 +364,7 @@ class ClarityCoverageVectorEnv(VectorEnv):
         if self.render_mode is None:
             return
         L = len(self._trail)
-        self._trail[self._trail_at] = np.concatenate([self._to_numpy(c.x[:, :2]) for c in self._chunks])
+        self._trail[self._trail_at] = np.concatenate([to_numpy(c.x[:, :2]) for c in self._chunks])
         self._trail_at = (self._trail_at + 1) % L
         self._trail_count = np.minimum(self._trail_count + 1, L)
         self._trail_count[restarted] = 1
@@ -465,9 +466,6 @@ class ClarityCoverageVectorEnv(VectorEnv):
 
     def _index(self, idx):
         return self.model.xp.as_tensor(idx, device=self.device) if self._torch else idx
-
-    def _to_numpy(self, a) -> np.ndarray:
-        return a.cpu().numpy() if type(a).__module__.startswith("torch") else np.asarray(a)
 
     def __repr__(self) -> str:
         dev = "numpy" if self.device is None else f"torch {self.device}"
