@@ -31,6 +31,7 @@ __all__ = [
     "plot_metric",
     "seed_independent_policies",
     "paired_differences",
+    "seed_averages",
 ]
 
 #: Summary metrics, in table order, when the env's info has them.
@@ -310,6 +311,16 @@ def summary_rows(result: EvaluationResult, metrics=None) -> list[dict]:
     return out
 
 
+def seed_averages(result: EvaluationResult, policy: str, metric: str) -> dict[int, float]:
+    """Per seed, ``policy``'s time-averaged ``metric`` over its episode (steps 1..n; the reset value
+    alone for an episode of no steps)."""
+    out = {}
+    for r in result.runs_of(policy):
+        v = r.metrics[metric]
+        out[r.seed] = float(v[1:].mean() if len(v) > 1 else v[0])
+    return out
+
+
 def paired_differences(result: EvaluationResult, policy: str, metric: str = "mean_deficit") -> list[dict]:
     """``policy`` against every other policy on the seeds both ran: per seed the difference of the
     time-averaged ``metric`` (``policy`` minus the other), its mean and 95% t CI half-width over seeds
@@ -321,15 +332,12 @@ def paired_differences(result: EvaluationResult, policy: str, metric: str = "mea
     if result.runs and metric not in result.metric_names:
         raise ValueError(f"metric {metric!r} was not recorded; recorded: {result.metric_names}")
 
-    def averages(spec):
-        return {r.seed: float(r.metrics[metric][1:].mean() if len(r.metrics[metric]) > 1 else r.metrics[metric][0]) for r in result.runs_of(spec)}
-
-    mine = averages(policy)
+    mine = seed_averages(result, policy, metric)
     rows = []
     for other in result.policies:
         if other == policy:
             continue
-        theirs = averages(other)
+        theirs = seed_averages(result, other, metric)
         seeds = sorted(set(mine) & set(theirs))
         if not seeds:
             continue

@@ -12,13 +12,17 @@ from pathlib import Path
 
 import numpy as np
 
-from clarity_gym.evaluation import evaluate, mean_ci, paired_differences, plot_metric, summary_rows, write_csv
+from clarity_gym.evaluation import (
+    evaluate,
+    mean_ci,
+    paired_differences,
+    plot_metric,
+    seed_averages,
+    summary_rows,
+    write_csv,
+)
 
 BASELINES = ("greedy", "ergodic-uniform", "ergodic-clarity")
-
-
-def _averages(result, spec, metric):
-    return {r.seed: float(r.metrics[metric][1:].mean()) for r in result.runs_of(spec)}
 
 
 def main(argv=None):
@@ -58,9 +62,10 @@ def main(argv=None):
             d, rel = r[f"{m}_avg_diff"], r["relative_%"]
             lines.append(f"| `{spec}` | {b} | {d[0]:+.4f} ± {d[1]:.4f} | {rel[0]:+.1f}% ± {rel[1]:.1f}% | {r['ci_excludes_0']} |")
     # the mean over training seeds, per evaluation seed, paired with each baseline
-    mean_model = np.array([[_averages(result, s, m)[k] for k in seeds] for s in models]).mean(0)
+    per_seed = {spec: seed_averages(result, spec, m) for spec in specs}
+    mean_model = np.array([[per_seed[s][k] for k in seeds] for s in models]).mean(0)
     for b in BASELINES:
-        base = np.array([_averages(result, b, m)[k] for k in seeds])
+        base = np.array([per_seed[b][k] for k in seeds])
         d = mean_ci(mean_model - base)
         rel = 100 * d[0] / base.mean(), 100 * d[1] / base.mean()
         lines.append(
