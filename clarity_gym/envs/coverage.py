@@ -467,7 +467,7 @@ class ClarityCoverageEnv(ModelEnv):
     reshapes them to ``(nx, ny)``.
 
     ``obs_type="ego"`` (for learning): the deficit in a window around the robot, the deficit and target
-    maps pooled to 16 x 16 blocks and the scaled position; see :mod:`clarity_gym.envs.coverage_obs`.
+    maps pooled to ``ego_pool`` blocks (16 x 16) and the scaled position; see :mod:`clarity_gym.envs.coverage_obs`.
 
     ## Reward
     The per-step decrease of the mean clarity deficit ``D = mean_p max(q_T(p) - q(p), 0)``; an episode's
