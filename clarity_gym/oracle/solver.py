@@ -52,6 +52,13 @@ class SolverSettings:
     first order). ``snapshot_dt``: keep ``V`` every this many seconds of
     time-to-go (rounded to whole steps; the terminal and initial values are always kept).
     ``rate_samples``: sub-steps per step along which the information rate is sampled (see the module).
+    ``turn_steps``: for dynamics with a heading (an angle axis driven by the control, the Dubins boat),
+    a control that turns is held for this many steps of ``dt``, which must turn the heading by a whole
+    number of grid nodes (``dt = heading spacing / (turn_steps * turn rate)``); the other controls are
+    held one step. Paths can then switch between straight and turning every ``dt`` while every turn
+    still lands on heading nodes (no interpolation, so no numerical diffusion, in heading). With
+    ``turn_steps > 1``, ``dt`` is used exactly (the first step is the remainder of the horizon); with
+    1 (default) every control is held one step and ``dt`` is shrunk to split the horizon evenly.
     ``dtype``: ``"float32"`` or ``"float64"``. ``device``: a torch device (``None``: CUDA if available).
     ``progress``: show a progress bar. ``threads``: torch intra-op threads for the solve (default 1:
     on a shared machine extra threads mostly wait on each other; ``None`` keeps torch's setting, for a
@@ -63,6 +70,7 @@ class SolverSettings:
     interpolation: str = "cubic"
     snapshot_dt: float = 0.5
     rate_samples: int = 8
+    turn_steps: int = 1
     dtype: str = "float32"
     device: str | None = None
     progress: bool = True
@@ -79,9 +87,10 @@ class SolverSettings:
             raise ValueError(f"solver setting 'interpolation' must be 'cubic' or 'linear', got {self.interpolation!r}")
         if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
             raise ValueError(f"solver setting 'threads' must be a positive integer or None, got {self.threads!r}")
-        r = self.rate_samples
-        if isinstance(r, bool) or not isinstance(r, int) or r < 1:
-            raise ValueError(f"solver setting 'rate_samples' must be a positive integer, got {r!r}")
+        for key in ("rate_samples", "turn_steps"):
+            r = getattr(self, key)
+            if isinstance(r, bool) or not isinstance(r, int) or r < 1:
+                raise ValueError(f"solver setting {key!r} must be a positive integer, got {r!r}")
         if self.dtype not in _DTYPES:
             raise ValueError(f"solver setting 'dtype' must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
 
@@ -91,6 +100,8 @@ class SolverSettings:
         d.pop("device")
         d.pop("progress")
         d.pop("threads")
+        if d["turn_steps"] == 1:  # the classic scheme: same key as before the setting existed
+            d.pop("turn_steps")
         return {k: (repr(float(v)) if isinstance(v, float) else v) for k, v in d.items()}
 
     def torch_device(self) -> torch.device:
@@ -208,10 +219,13 @@ class _RowClarityInterp:
         return _clamp_between(V, g[0], g[1]) if self.cubic else V
 
 
-def _characteristics(problem, grid, dt, order, dtype, device, rate_samples=1):
-    """The sparse foot-interpolation matrix ``A``, the limiter cells and the clarity interpolation."""
+def _characteristics(problem, grid, dt, order, dtype, device, rate_samples=1, which=None):
+    """The sparse foot-interpolation matrix ``A``, the limiter cells and the clarity interpolation, for
+    the controls ``which`` (indices into ``problem.controls_at``; default all) held ``dt`` seconds."""
     X = grid.nodes(torch.float64, device)  # (n_x, n)
     U = problem.controls_at(X)  # (n_u, n_x, m), per state with hold controls
+    if which is not None:
+        U = U[list(which)]
     n_u, n_x = len(U), len(X)
     rows, cols, vals, cells, gammas = [], [], [], [], []
     for k in range(n_u):
@@ -242,6 +256,42 @@ def _characteristics(problem, grid, dt, order, dtype, device, rate_samples=1):
     return A, torch.cat(cells), interp, n_u, float(gamma.max())
 
 
+def hold_steps(problem: PerceivabilityProblem, grid: OracleGrid, settings: SolverSettings) -> list[int]:
+    """Steps of ``settings.dt`` each control of ``problem.control_set()`` is held (``turn_steps`` for a
+    control that turns the heading, else 1); ``ValueError`` if a turn would not land on heading nodes."""
+    m = settings.turn_steps
+    n_u = problem.n_controls()
+    if m == 1:
+        return [1] * n_u
+    dyn = problem.dynamics
+    angles = [a for a in dyn.angle_dims if a in grid.periodic]
+    if not angles:
+        raise ValueError(f"solver setting 'turn_steps'={m} needs dynamics with a heading (an angle axis), "
+                         f"which {type(dyn).__name__} does not have; use turn_steps=1")
+    X = grid.nodes(torch.float64)
+    U = problem.controls_at(X)
+    steps = []
+    for k in range(n_u):
+        turned = []
+        for a in angles:
+            d = torch.remainder(dyn.step(X.clone(), U[k], settings.dt)[:, a] - X[:, a] + math.pi, 2 * math.pi) - math.pi
+            turned.append(d * m / grid.spacing(a))  # heading nodes moved in turn_steps steps
+        nodes = torch.stack(turned, -1)
+        if float(nodes.abs().max()) <= 1e-9:
+            steps.append(1)
+            continue
+        off = float((nodes - torch.round(nodes)).abs().max())
+        if off > 1e-6:
+            u = problem.control_set()[k].tolist()
+            a = angles[0]
+            rate = abs(float(nodes.reshape(-1)[0])) * grid.spacing(a) / (m * settings.dt)
+            raise ValueError(f"solver setting 'turn_steps'={m} with dt={settings.dt!r}: control {u} turns the heading "
+                             f"by {float(nodes.reshape(-1)[0]):.6g} grid nodes, not a whole number; use dt = heading spacing / "
+                             f"(turn_steps * turn rate) = {grid.spacing(a) / (m * rate):.6g}")
+        steps.append(m)
+    return steps
+
+
 def solve(
     problem: PerceivabilityProblem,
     grid: OracleGrid,
@@ -266,6 +316,7 @@ def solve(
         raise ValueError(f"settings must be SolverSettings, got {settings!r}")
     if settings.dt is None:
         raise ValueError("solver setting 'dt' is None: pass a time step (e.g. PerceiveConfig.oracle_dt(grid))")
+    steps = hold_steps(problem, grid, settings)  # validates turn_steps before any cache lookup
     params = solve_params(problem, grid, horizon, settings) if cache else None
     if cache:
         payload = _cache.load_cached(params, cache_dir)
@@ -275,7 +326,7 @@ def solve(
             return vf
 
     with _threads(settings.threads):
-        vf = _solve(problem, grid, horizon, settings, progress)
+        vf = _solve(problem, grid, horizon, settings, steps, progress)
     if cache:  # return what a later load gives (values quantised to VALUE_QUANTUM), so both agree exactly
         payload = vf.to_payload()
         _cache.store(params, payload, cache_dir)
@@ -283,42 +334,84 @@ def solve(
     return vf
 
 
-def _solve(problem, grid, horizon, settings, progress=None):
+def _solve(problem, grid, horizon, settings, steps, progress=None):
     device, dtype = settings.torch_device(), _DTYPES[settings.dtype]
     n_steps = max(1, math.ceil(horizon / settings.dt - 1e-9))
-    dt = horizon / n_steps
+    if max(steps) == 1:  # split the horizon evenly: tau_j = j dt
+        dt = horizon / n_steps
+        taus = [j * dt for j in range(n_steps + 1)]
+    else:  # dt exact (turns land on heading nodes); the first step takes the remainder
+        dt = float(settings.dt)
+        first = horizon - (n_steps - 1) * dt
+        taus = [0.0] + [first + (j - 1) * dt for j in range(1, n_steps + 1)]
     every = max(1, int(round(settings.snapshot_dt / dt)))
     t0 = time.perf_counter()
     cubic = settings.interpolation == "cubic"
-    A, cells, clarity_interp, n_u, gamma_max = _characteristics(problem, grid, dt, settings.interpolation, dtype, device,
-                                                     settings.rate_samples)
+    # controls grouped by how many steps they are held: each group has its own characteristics
+    groups = []
+    for m in sorted(set(steps)):
+        which = [k for k, s in enumerate(steps) if s == m]
+        A, cells, interp, n_g, g_max = _characteristics(problem, grid, m * dt, settings.interpolation, dtype, device,
+                                                        settings.rate_samples, which)
+        groups.append({"steps": m, "which": which, "A": A, "cells": cells, "interp": interp, "n": n_g, "gamma_max": g_max})
+    gamma_max = max(g["gamma_max"] for g in groups)
+    order = torch.tensor([k for g in groups for k in g["which"]])  # stacked row -> control index
+    n_u = len(order)
     corners = [c.to(device) for c in grid.cell_corners()] if cubic else None
-    t_pre = time.perf_counter() - t0
     n_x, n_q = grid.n_states, grid.q_points
     qn = torch.linspace(0.0, 1.0, n_q, dtype=torch.float64, device=device)
+    X = grid.nodes(torch.float64, device)
+    U = problem.controls_at(X)
 
-    V = torch.linspace(0.0, 1.0, n_q, dtype=dtype, device=device).expand(n_x, n_q).contiguous()  # eq. HJB_bc
-    taus, snaps, best = [0.0], [V.cpu().clone()], [torch.zeros(n_x, n_q, dtype=torch.uint8)]
+    def exact(g, h):
+        """``V(0, ., q+) = q+`` (eq. HJB_bc) after holding the group's controls for the ``h`` seconds to go:
+        a path that ends at the horizon needs no interpolation."""
+        out = []
+        for k in g["which"]:
+            rates = problem.path_rates(X, U[k], h, settings.rate_samples, grid.project)
+            out.append(path_clarity(qn[None, :], rates[:, None, :], float(problem.Q), h))
+        return torch.stack(out).to(dtype)
+
+    t_pre = time.perf_counter() - t0
+
+    V0 = torch.linspace(0.0, 1.0, n_q, dtype=dtype, device=device).expand(n_x, n_q).contiguous()  # eq. HJB_bc
+    levels = {0: V0}
+    keep_levels = max(steps)
+    snap_taus, snaps, best = [0.0], [V0.cpu().clone()], [torch.zeros(n_x, n_q, dtype=torch.uint8)]
     show = settings.progress if progress is None else progress
     for k in tqdm(range(1, n_steps + 1), desc="HJB solve", unit="step", disable=not show, leave=False):
-        G = A @ V  # V at every control's foot, for every clarity node: (n_u * n_x, n_q)
-        if cubic:
-            lo = hi = V[corners[0]]
-            for c in corners[1:]:
-                vc = V[c]
-                lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
-            G = torch.clamp(G, min=lo.index_select(0, cells), max=hi.index_select(0, cells))
-        Vu = clarity_interp(G).view(n_u, n_x, n_q)  # in q at the exact q+ (cubic: clamped to the bracket)
+        tau = taus[k]
+        parts = []
+        for g in groups:
+            h = g["steps"] * dt
+            src = k - g["steps"]
+            if tau < h - 1e-9 * dt or (src < 0):  # the control's hold reaches past the horizon
+                parts.append(exact(g, tau))
+                continue
+            Vs = levels[src]
+            G = g["A"] @ Vs  # V at every control's foot, for every clarity node: (n_g * n_x, n_q)
+            if cubic:
+                lo = hi = Vs[corners[0]]
+                for c in corners[1:]:
+                    vc = Vs[c]
+                    lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
+                G = torch.clamp(G, min=lo.index_select(0, g["cells"]), max=hi.index_select(0, g["cells"]))
+            parts.append(g["interp"](G).view(g["n"], n_x, n_q))  # in q at the exact q+ (cubic: clamped)
+        Vu = parts[0] if len(parts) == 1 else torch.cat(parts)
         keep = k % every == 0 or k == n_steps
         if keep:  # the argmax only where a snapshot keeps it (max with indices is ~20x slower than amax)
             V, arg = Vu.max(0)
+            if len(groups) > 1:
+                arg = order[arg]
         else:
             V = Vu.amax(0)
         # never above sensing at the largest rate all the time (exact, eq. closed_form_clarity): the cubic
         # interpolation in q, though clamped to its bracket, can accumulate ~1e-5 over many steps
-        V = torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), k * dt).to(dtype)[None, :])
+        V = torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), tau).to(dtype)[None, :])
+        levels[k] = V
+        levels.pop(k - keep_levels - 1, None)
         if keep:
-            taus.append(k * dt)
+            snap_taus.append(tau)
             snaps.append(V.cpu().clone())
             best.append(arg.to(torch.uint8 if n_u <= 256 else torch.int16).cpu())
     solve_time = time.perf_counter() - t0
@@ -327,7 +420,7 @@ def _solve(problem, grid, horizon, settings, progress=None):
         grid,
         horizon,
         dt,
-        torch.tensor(taus, dtype=torch.float64),
+        torch.tensor(snap_taus, dtype=torch.float64),
         torch.stack(snaps),
         torch.stack(best),
         info={
@@ -336,6 +429,7 @@ def _solve(problem, grid, horizon, settings, progress=None):
             "n_steps": n_steps,
             "n_controls": n_u,
             "rate_samples": settings.rate_samples,
+            "turn_steps": max(steps),
             "interpolation": settings.interpolation,
             "device": str(device),
             "cached": False,
