@@ -28,10 +28,16 @@ class HJBPolicy(Policy):
     two-step lookahead keeps the Dubins boat inside the sensing square's edge, where a one-step argmax on
     the interpolated ``V`` rides just outside it (Fig. 3: closed-loop q(T) 0.740 against 0.701).
 
+    With ``beam = K > 0`` it plans instead: at the first step of an episode (and whenever the observed state
+    leaves the plan, e.g. after a disturbance) a beam search of width ``K`` over control sequences held the
+    env's ``dt`` each, to the horizon, scored by ``V`` (:meth:`~clarity_gym.oracle.ValueFunction.plan`),
+    whose controls it then replays. The plan is played with the env's own model of a step, so the env
+    reaches the planned clarity (Fig. 3's Dubins boat: q(T) 0.748 at ``beam=1000``, above V = 0.746).
+
     Keyword arguments: ``value_function`` (use this solve instead of solving), ``state_shape`` and
     ``q_points`` (oracle grid; defaults per vehicle in :data:`clarity_gym.envs.perceive.DEFAULT_ORACLE_GRIDS`),
     ``settings`` (:class:`~clarity_gym.oracle.SolverSettings`; default: dt ``config.oracle_dt(grid)``), ``controls_per_axis``, ``cache``,
-    ``cache_dir``, ``progress``, ``lookahead`` (steps of the lookahead, >= 1).
+    ``cache_dir``, ``progress``, ``lookahead`` (steps of the lookahead, >= 1), ``beam`` (0: no plan).
     """
 
     def __init__(
@@ -49,9 +55,13 @@ class HJBPolicy(Policy):
         cache_dir=None,
         progress: bool | None = None,
         lookahead: int = 2,
+        beam: int = 0,
     ):
         super().__init__(observation_space, action_space, config)
         self.lookahead = check_depth(lookahead)
+        if isinstance(beam, bool) or not isinstance(beam, (int, np.integer)) or beam < 0:
+            raise ValueError(f"beam must be an integer >= 0 (0: act by lookahead), got {beam!r}")
+        self.beam = int(beam)
         if not isinstance(config, PerceiveConfig):
             raise ValueError(f"the hjb policy needs a ClarityPerceive env (a PerceiveConfig), got {config!r}")
         if value_function is None:
@@ -64,9 +74,34 @@ class HJBPolicy(Policy):
         self.value_function = value_function
         self._u_high = np.asarray(config.make_dynamics().u_high, dtype=np.float64)
 
+    def initial_state(self, batch_size: int):
+        if not self.beam:
+            return None
+        n, m, N = self.observation_space["state"].shape[0], len(self._u_high), self.config.n_steps
+        return {"controls": np.zeros((batch_size, N, m)), "states": np.full((batch_size, N + 1, n), np.nan)}
+
     def act(self, observation, state, deterministic: bool = True):
         x = np.asarray(observation["state"], dtype=np.float64)
         q = np.asarray(observation["clarity"], dtype=np.float64).reshape(len(x))
         t = self.config.horizon - np.asarray(observation["time_to_go"], dtype=np.float64).reshape(len(x))
+        if self.beam:
+            return self._replay(t, x, q, state)
         u = self.value_function.optimal_control(t, x, q, depth=self.lookahead)
         return np.clip(u / self._u_high, -1.0, 1.0), state
+
+    def _replay(self, t, x, q, state):
+        """The planned control of each row at its step, planning anew where the state left the plan."""
+        dt, N = self.config.dt, self.config.n_steps
+        out = np.zeros((len(x), len(self._u_high)))
+        for b in range(len(x)):
+            k = min(int(round(t[b] / dt)), N - 1)
+            d = x[b] - state["states"][b, k]
+            if x.shape[1] > 2:  # headings compare on the circle
+                d[2:] = np.remainder(d[2:] + np.pi, 2 * np.pi) - np.pi
+            if not np.all(np.abs(d) <= 1e-4):  # fresh episode (NaN) or off the plan: plan from here
+                plan = self.value_function.plan(t[b], x[b], q[b], step=dt, beam=self.beam,
+                                                rate_samples=self.config.rate_samples)
+                state["controls"][b, k:k + len(plan.controls)] = plan.controls
+                state["states"][b, k:k + len(plan.states)] = plan.states
+            out[b] = state["controls"][b, k]
+        return np.clip(out / self._u_high, -1.0, 1.0), state

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from .grid import OracleGrid
-from .problem import path_clarity
+from .plan import Plan, beam_plan, play
 
 __all__ = ["VALUE_QUANTUM", "ValueFunction"]
 
@@ -223,8 +223,8 @@ class ValueFunction:
         qt = qt.expand(B) if qt.ndim == 0 else qt.reshape(B)
         tt = _as_tensor(t).expand(B) if _as_tensor(t).ndim == 0 else _as_tensor(t).reshape(B)
         h = self.dt if step is None else float(step)
-        dyn, project = self.problem.dynamics, self.grid.project
-        samples, Q = int(self.info.get("rate_samples", 1)), float(self.problem.Q)
+        project = self.grid.project
+        samples = int(self.info.get("rate_samples", 1))
         n_u = len(self.problem.controls_at(project(xt[:1]), hold))
         S = n_u**depth  # control sequences; row s * B + b plays sequence s from state b
         X, Qs, T = xt.repeat(S, 1), qt.repeat(S), tt.repeat(S)
@@ -234,17 +234,19 @@ class ValueFunction:
             u = self.problem.controls_at(project(X), hold)[k, rows]  # (S * B, m)
             if d == 0:
                 first = u
-            hh = torch.minimum(torch.full_like(T, h), (self.horizon - T).clamp(min=0.0))
-            live = hh > 0
-            if not bool(live.any()):
-                break
-            rates = self.problem.path_rates(X[live], u[live], hh[live], samples, project)
-            Qs[live] = path_clarity(Qs[live], rates, Q, hh[live])
-            X[live] = project(dyn.step(X[live], u[live], hh[live, None]))
-            T = T + hh
+            X, Qs, T = play(self.problem, project, X, u, Qs, T, h, self.horizon, samples)
         best = self._value(T, X, Qs).reshape(S, B).argmax(0)  # best sequence per state
         u = first.reshape(S, B, -1)[best, torch.arange(B)].numpy()
         return u[0] if single else u
+
+    def plan(self, t, x, q, step: float | None = None, beam: int = 1000, rate_samples: int | None = None,
+             progress: bool = False) -> Plan:
+        """An open-loop plan from ``(t, x, q)`` to the horizon by a beam search scored by this value
+        (:func:`clarity_gym.oracle.plan.beam_plan`): an actual trajectory, so ``plan.q_final`` is a
+        certified lower bound on the true optimum. ``step``: seconds per control (default the solver's
+        ``dt``; pass the env's ``dt`` to replay the plan in the env)."""
+        with _threads(1):
+            return beam_plan(self, t, x, q, self.dt if step is None else step, beam, rate_samples, progress)
 
     def __repr__(self) -> str:
         return (f"ValueFunction(grid={self.grid.shape}, horizon={self.horizon}, dt={self.dt:.4g}, "
