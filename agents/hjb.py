@@ -94,7 +94,7 @@ class HJBPolicy(Policy):
         dt, N = self.config.dt, self.config.n_steps
         out = np.zeros((len(x), len(self._u_high)))
         for b in range(len(x)):
-            k = min(int(round(t[b] / dt)), N - 1)
+            k = min(round(t[b] / dt), N - 1)
             d = x[b] - state["states"][b, k]
             if x.shape[1] > 2:  # headings compare on the circle
                 d[2:] = np.remainder(d[2:] + np.pi, 2 * np.pi) - np.pi

@@ -1,6 +1,7 @@
 """Speed and accuracy of the perceivability oracle on the Fig. 3 tasks (10 s horizon).
 
-    python scripts/bench_oracle.py [--repeats 2] [--threads 1 2] [--reference] [--vehicles dubins]
+    python scripts/bench_oracle.py [--repeats 2] [--threads 1 2] [--reference] [--plans 20000]
+                                   [--vehicles dubins] [--turn-steps 4]
 
 Times, with the cache off, the benchmark solve of each vehicle with the default settings (cubic
 interpolation, hold controls where the dynamics allow, 8 rate samples per step, 3 controls per axis):
@@ -8,13 +9,17 @@ interpolation, hold controls where the dynamics allow, 8 rate samples per step, 
 - single integrator on 100 x 100 x 51 (x1, x2, q) nodes, dt = 0.05 s (target <= 15 s on the 2-core dev
   machine for the 101 x 101 x 51 grid; 100 nodes per axis put the sensing square's edges on nodes);
 - Dubins boat on 40 x 40 x 24 x 21 (x1, x2, heading, q) nodes (target <= 20 s for 41 x 41 x 24 x 21),
-  with dt = heading spacing / max turn rate (``--dubins-dt``, default: that), so turning feet land on
-  heading nodes (no interpolation, hence no diffusion, in heading).
+  turns held ``--turn-steps`` (4) steps of dt = heading spacing / (4 * max turn rate) = 0.065 s, so every
+  turn lands on heading nodes (no interpolation, hence no diffusion, in heading) while a path may switch
+  between straight and turning every dt (``SolverSettings.turn_steps``; 1 is the classic scheme, which
+  holds every control one heading-exact step of 0.26 s).
 
 It reports the best of ``--repeats`` runs and the precompute share, for each ``--threads`` count, and V
-at six sample points. With ``--reference`` it solves each task on a much finer, converged-in-every-
-direction reference (see ``REFERENCE``) and prints max |V - V_ref| at the samples (target 2e-3).
-The machine may be shared: the load average is printed with the figures.
+at six sample points. With ``--reference`` it solves each task on a much finer grid (see ``REFERENCE``)
+and prints max |V - V_ref| at the samples (target 2e-3). With ``--plans K`` it also plans from each
+sample a beam search of width K scored by the finest value at hand (``ValueFunction.plan``, env step
+0.05 s): an actual trajectory, so the clarity it reaches is a certified lower bound on the true optimum,
+which no grid value should fall below. The machine may be shared: the load average is printed.
 """
 
 from __future__ import annotations
@@ -36,12 +41,13 @@ SAMPLES = {
     "dubins": (np.array([[-2, -2, 0], [0, 0, 1.5], [2, 2, -1.5], [-2, 2, 3.0], [0.6, -1.2, 0.7], [-0.5, 1.5, -2.0]], float),
                np.array([0.0, 0.0, 0.3, 0.5, 0.2, 0.1])),
 }
-#: vehicle -> (state nodes, clarity nodes, dt; None: heading spacing / max turn rate)
+#: vehicle -> (state nodes, clarity nodes, dt; None: heading spacing / (turn steps * max turn rate))
 BENCH = {"single_integrator": ((100, 100), 51, 0.05), "dubins": ((40, 40, 24), 21, None)}
-#: vehicle -> (state nodes, clarity nodes, dt, controls per axis, rate samples) of the reference
-#: (Dubins: twice the nodes in x and 4x the headings, heading-exact dt 0.065 s: 6 min, 3.6 GB to
-#: precompute; it still differs by up to 0.005 from 40 x 40 x 96 and from 79 x 79 x 48, see the README.)
-REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16), "dubins": ((79, 79, 96), 21, None, 3, 8)}
+#: vehicle -> (state nodes, clarity nodes, dt, controls per axis, rate samples, turn steps) of the
+#: reference (Dubins: twice the nodes in x and in heading, turns held 4 steps of 0.033 s: ~4 min.)
+REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16, 1), "dubins": ((79, 79, 48), 21, None, 3, 8, 4)}
+#: the Dubins benchmark's turn steps (``--turn-steps``)
+TURN_STEPS = 4
 TARGET_S = {"single_integrator": 15.0, "dubins": 20.0}
 TARGET_ERR = 2e-3
 
@@ -51,22 +57,31 @@ def load() -> str:
     return f"load avg {one:.2f} (1 min) {five:.2f} (5 min) on {os.cpu_count()} CPUs"
 
 
-def heading_dt(cfg: PerceiveConfig, n_headings: int) -> float:
-    """The time step that turns by exactly one heading node at the maximum turn rate."""
-    return 2.0 * math.pi / n_headings / cfg.max_turn_rate
+def heading_dt(cfg: PerceiveConfig, n_headings: int, turn_steps: int = 1) -> float:
+    """The time step that, held ``turn_steps`` times, turns by exactly one heading node at the maximum rate."""
+    return 2.0 * math.pi / n_headings / cfg.max_turn_rate / turn_steps
 
 
-def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progress=False, threads=1):
+def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progress=False, threads=1, turn_steps=1):
     cfg = PerceiveConfig(dynamics=vehicle)
     if dt is None:
-        dt = heading_dt(cfg, shape[2])
-    return solve(cfg.make_problem(controls_per_axis), cfg.oracle_grid(shape, nq), cfg.horizon,
-                 SolverSettings(dt=dt, rate_samples=rate_samples, progress=progress, threads=threads), cache=False)
+        dt = heading_dt(cfg, shape[2], turn_steps)
+    settings = SolverSettings(dt=dt, rate_samples=rate_samples, progress=progress, threads=threads, turn_steps=turn_steps)
+    return solve(cfg.make_problem(controls_per_axis), cfg.oracle_grid(shape, nq), cfg.horizon, settings, cache=False)
 
 
 def describe(vf) -> str:
+    turns = vf.info.get("turn_steps", 1)
     return (f"{'x'.join(map(str, vf.grid.shape))}, dt {vf.dt:.4g} s ({vf.info['n_steps']} steps), "
-            f"{vf.info['n_controls']} controls, {vf.info['rate_samples']} rate samples")
+            f"{vf.info['n_controls']} controls, {vf.info['rate_samples']} rate samples"
+            + (f", turns held {turns} steps" if turns > 1 else ""))
+
+
+def plan_bounds(vf, x, q, beam):
+    """Clarity reached at T by a beam-search plan (width ``beam``, env step) from every sample: a lower
+    bound on the true V there."""
+    dt = PerceiveConfig().dt
+    return np.array([vf.plan(0.0, xi, qi, step=dt, beam=beam, progress=True).q_final for xi, qi in zip(x, q)])
 
 
 def main(argv=None):
@@ -76,7 +91,10 @@ def main(argv=None):
     p.add_argument("--vehicles", nargs="*", default=list(BENCH), choices=list(BENCH))
     p.add_argument("--si-dt", type=float, default=None, help="single-integrator dt (default 0.05 s)")
     p.add_argument("--dubins-dt", type=float, default=None, help="Dubins dt (default: heading spacing / max turn rate)")
-    p.add_argument("--reference", action="store_true", help="also solve the converged references (minutes)")
+    p.add_argument("--turn-steps", type=int, default=TURN_STEPS, help=f"Dubins: steps a turn is held (default {TURN_STEPS})")
+    p.add_argument("--reference", action="store_true", help="also solve the finer references (minutes)")
+    p.add_argument("--plans", type=int, default=0, metavar="K",
+                   help="also plan from each sample with a beam of width K: certified lower bounds (minutes for K = 20000)")
     args = p.parse_args(argv)
     print(load())
     out = {}
@@ -86,7 +104,8 @@ def main(argv=None):
         for threads in args.threads:
             times, vf = [], None
             for _ in range(args.repeats):
-                vf = run_case(vehicle, shape, nq, dt, threads=threads)
+                vf = run_case(vehicle, shape, nq, dt, threads=threads,
+                              turn_steps=args.turn_steps if vehicle == "dubins" else 1)
                 times.append((vf.info["solve_time"], vf.info["precompute_time"]))
             best, pre = min(times)
             n = int(np.prod(vf.grid.shape))
@@ -99,15 +118,25 @@ def main(argv=None):
         print(f"  V at samples: {np.round(v, 4)}")
         out[vehicle] = {"time": best, "V": v}
         if args.reference:
-            r_shape, r_nq, r_dt, r_cpa, r_rs = REFERENCE[vehicle]
+            r_shape, r_nq, r_dt, r_cpa, r_rs, r_turns = REFERENCE[vehicle]
             t0 = time.perf_counter()
-            ref = run_case(vehicle, r_shape, r_nq, r_dt, controls_per_axis=r_cpa, rate_samples=r_rs, progress=True)
+            ref = run_case(vehicle, r_shape, r_nq, r_dt, controls_per_axis=r_cpa, rate_samples=r_rs, progress=True,
+                           turn_steps=r_turns)
             vr = ref.value(0.0, x, q)
             err = np.abs(v - vr).max()
             print(f"  reference {describe(ref)} ({time.perf_counter() - t0:.0f} s): V_ref {np.round(vr, 4)}")
             print(f"  max |V - V_ref| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
                   f"V - V_ref = {np.round(v - vr, 4)}")
             out[vehicle].update(V_ref=vr, err=err)
+        if args.plans:
+            scorer = ref if args.reference else vf
+            t0 = time.perf_counter()
+            lb = plan_bounds(scorer, x, q, args.plans)
+            print(f"  beam plans (width {args.plans}, scored by {describe(scorer)}; {time.perf_counter() - t0:.0f} s): "
+                  f"q(T) reached {np.round(lb, 4)}")
+            print(f"  V - plan = {np.round(v - lb, 4)} (negative: V below an achieved clarity, so low by at least that)"
+                  + (f"; V_ref - plan = {np.round(out[vehicle]['V_ref'] - lb, 4)}" if args.reference else ""))
+            out[vehicle].update(plans=lb)
     return out
 
 

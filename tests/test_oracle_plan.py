@@ -10,7 +10,13 @@ import clarity_gym  # noqa: F401
 from clarity_gym.clarity import closed_form_clarity
 from clarity_gym.dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
 from clarity_gym.envs.perceive import PerceiveConfig
-from clarity_gym.oracle import OracleGrid, PerceivabilityProblem, SolverSettings, solve, solve_params
+from clarity_gym.oracle import (
+    OracleGrid,
+    PerceivabilityProblem,
+    SolverSettings,
+    solve,
+    solve_params,
+)
 from clarity_gym.sensing import RegionSensor
 
 BOX3 = ((-3.0, 3.0), (-3.0, 3.0), (-math.pi, math.pi))
@@ -95,7 +101,7 @@ def _replay(env, controls):
     env.reset(seed=0)
     states = [env.unwrapped._state.x[0].copy()]
     for u in controls:
-        _, _, term, trunc, info = env.step(np.asarray(u, np.float32))
+        _, _, term, _, info = env.step(np.asarray(u, np.float32))
         states.append(env.unwrapped._state.x[0].copy())
     return info, np.array(states), term
 
@@ -121,7 +127,7 @@ def test_plan_is_a_trajectory_the_env_reaches(dubins_small):
 
 
 def test_plan_bad_input_raises(dubins_small):
-    _, cfg, vf = dubins_small
+    vf = dubins_small[2]
     for kw in ({"beam": 0}, {"beam": 2.5}, {"step": 0.0}, {"step": -1.0}):
         with pytest.raises(ValueError, match="beam|step"):
             vf.plan(0.0, np.zeros(3), 0.0, **{"step": 0.05, **kw})
