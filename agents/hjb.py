@@ -36,7 +36,8 @@ class HJBPolicy(Policy):
 
     Keyword arguments: ``value_function`` (use this solve instead of solving), ``state_shape`` and
     ``q_points`` (oracle grid; defaults per vehicle in :data:`clarity_gym.envs.perceive.DEFAULT_ORACLE_GRIDS`),
-    ``settings`` (:class:`~clarity_gym.oracle.SolverSettings`; default: dt ``config.oracle_dt(grid)``), ``controls_per_axis``, ``cache``,
+    ``settings`` (:class:`~clarity_gym.oracle.SolverSettings`; ``dt=None`` or no settings: dt
+    ``config.oracle_dt(grid, settings.turn_steps)``), ``controls_per_axis``, ``cache``,
     ``cache_dir``, ``progress``, ``lookahead`` (steps of the lookahead, >= 1), ``beam`` (0: no plan).
     """
 
@@ -67,7 +68,7 @@ class HJBPolicy(Policy):
         if value_function is None:
             problem = config.make_problem(controls_per_axis)
             grid = config.oracle_grid(state_shape, q_points)
-            settings = settings or SolverSettings(dt=config.oracle_dt(grid))
+            settings = config.oracle_settings(grid, settings)
             value_function = solve(problem, grid, config.horizon, settings, cache=cache, cache_dir=cache_dir, progress=progress)
         elif abs(value_function.horizon - config.horizon) > 1e-9:
             raise ValueError(f"value_function horizon {value_function.horizon} != env horizon {config.horizon}")

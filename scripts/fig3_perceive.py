@@ -2,13 +2,16 @@
 
 Solves the perceivability oracle (eq. HJB, HJB_bc; cached on disk) for the single integrator
 (``ClarityPerceive-v0``, |u_i| <= 2) and the Dubins boat (``ClarityPerceiveDubins-v0``, v = 2,
-|u| <= 1), drives both from (-2, -2), q0 = 0 with the HJB-optimal policy (eq. hjb_u) and prints, per
-vehicle, V(0, x0, q0), the closed-loop q(T) in the env and the solve time. Writes the figure:
+|u| <= 1), drives both from (-2, -2), q0 = 0 with the HJB-optimal policy (eq. hjb_u), by a beam-search
+plan scored by V (``--beam``, default 1000) and by the two-step lookahead, and prints, per vehicle,
+V(0, x0, q0), both closed-loop q(T) in the env and the solve time. Writes the figure (trajectories: the
+plans):
 (a) the single integrator's minimum perceivable q0 over x for q* = 0.7, T = 10 s (the domain is the
 states above that surface) and (a') the same at a q* where the domain is non-trivial from q0 = 0,
 (b) the two optimal trajectories (Dubins headings as arrows), (c) clarity against time.
 
-    python scripts/fig3_perceive.py [--q-star-alt 0.82] [--dt 0.05] [--out outputs/fig3_perceive.png]
+    python scripts/fig3_perceive.py [--q-star-alt 0.82] [--dt 0.05] [--turn-steps 1] [--beam 1000]
+                                    [--out outputs/fig3_perceive.png]
 """
 
 from __future__ import annotations
@@ -42,7 +45,9 @@ def parse_args(argv=None):
     p.add_argument("--si-q-points", type=int, default=51)
     p.add_argument("--dubins-q-points", type=int, default=21)
     p.add_argument("--dt", type=float, default=None,
-                   help="solver time step, s (default: 0.05; Dubins: heading spacing / max turn rate)")
+                   help="solver time step, s (default: 0.05; Dubins: heading spacing / (turn steps * max turn rate))")
+    p.add_argument("--turn-steps", type=int, default=1, help="Dubins: steps a turn is held (default: %(default)s)")
+    p.add_argument("--beam", type=int, default=1000, help="width of the beam-search plan (default: %(default)s)")
     p.add_argument("--q-star-alt", type=float, default=0.82, help="second q* for panel (a') (default: %(default)s)")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--no-cache", action="store_true")
@@ -54,6 +59,7 @@ def parse_args(argv=None):
 def main(argv=None) -> dict:
     args = parse_args(argv)
     settings = SolverSettings(dt=args.dt, progress=not args.no_progress)
+    dubins_settings = SolverSettings(dt=args.dt, progress=not args.no_progress, turn_steps=args.turn_steps)
     grids = {"single integrator": (parse_grid(args.si_grid), args.si_q_points),
              "Dubins boat": (parse_grid(args.dubins_grid), args.dubins_q_points)}
     results = {}
@@ -61,17 +67,23 @@ def main(argv=None) -> dict:
         env = gym.make(env_id)
         shape, nq = grids[name]
         t0 = time.perf_counter()
-        vf = solve_task(env, shape, nq, settings, cache=not args.no_cache, cache_dir=args.cache_dir)
+        vf = solve_task(env, shape, nq, dubins_settings if "Dubins" in env_id else settings,
+                        cache=not args.no_cache, cache_dir=args.cache_dir)
         wall = time.perf_counter() - t0
         cfg = env.unwrapped.config
         x0 = np.array(cfg.start + ((cfg.heading,) if cfg.dynamics == "dubins" else ()))
         v0 = float(vf.value(0.0, x0, cfg.q0))
-        roll = rollout(env, HJBPolicy.from_env(env, value_function=vf))
+        t1 = time.perf_counter()
+        roll = rollout(env, HJBPolicy.from_env(env, value_function=vf, beam=args.beam))
+        plan_s = time.perf_counter() - t1
+        q_look = float(rollout(env, HJBPolicy.from_env(env, value_function=vf))["q"][-1])
         results[name] = dict(vf=vf, cfg=cfg, v0=v0, roll=roll, qT=float(roll["q"][-1]), wall=wall)
         solve_s = vf.info["solve_time"]
-        print(f"{name:17s} grid {vf.grid.shape}, dt {vf.dt:.3g} s: V(0, x0, q0) = {v0:.4f} "
-              f"({'>=' if v0 >= cfg.q_star else '<'} q* = {cfg.q_star}); closed-loop q(T) = {results[name]['qT']:.4f} "
-              f"({'reached' if results[name]['qT'] >= cfg.q_star else 'missed'}); solve {solve_s:.1f} s"
+        turns = vf.info.get("turn_steps", 1)
+        print(f"{name:17s} grid {vf.grid.shape}, dt {vf.dt:.3g} s{f', turns held {turns} steps' if turns > 1 else ''}: "
+              f"V(0, x0, q0) = {v0:.4f} ({'>=' if v0 >= cfg.q_star else '<'} q* = {cfg.q_star}); closed-loop q(T) = "
+              f"{results[name]['qT']:.4f} by a beam-{args.beam} plan ({plan_s:.1f} s), {q_look:.4f} by the two-step "
+              f"lookahead ({'reached' if results[name]['qT'] >= cfg.q_star else 'missed'}); solve {solve_s:.1f} s"
               f"{' (from cache)' if vf.info.get('cached') else ''}")
 
     si = results["single integrator"]
@@ -106,7 +118,7 @@ def main(argv=None) -> dict:
             k = slice(0, len(x), 20)
             ax.quiver(x[k, 0], x[k, 1], np.cos(x[k, 2]), np.sin(x[k, 2]), color=colors[name], scale=18, width=0.005)
     ax.plot(*cfg.start, "ko")
-    ax.set(xlim=cfg.bounds[0], ylim=cfg.bounds[1], aspect="equal", title="(b) HJB-optimal trajectories",
+    ax.set(xlim=cfg.bounds[0], ylim=cfg.bounds[1], aspect="equal", title=f"(b) HJB-optimal trajectories (beam {args.beam})",
            xlabel="$x_1$", ylabel="$x_2$")
     ax.legend(loc="lower right", fontsize=8)
     ax = axs[3]

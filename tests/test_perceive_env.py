@@ -152,7 +152,14 @@ def test_config_builds_the_oracle_problem():
         assert all(np.abs(nodes - e).min() < 1e-12 for e in edges)
     # Dubins: a full turn over one step moves one heading node; single integrator: the env's dt
     assert cfg.oracle_dt(cfg.oracle_grid((40, 40, 24), 21)) == pytest.approx(2 * math.pi / 24)
+    assert cfg.oracle_dt(cfg.oracle_grid((40, 40, 24), 21), turn_steps=4) == pytest.approx(2 * math.pi / 96)
     assert PerceiveConfig().oracle_dt() == 0.05
+    # settings without a dt get the task's: turns held 4 steps on 24 headings -> dt = 2 pi / 96
+    from clarity_gym.oracle import SolverSettings
+
+    st = cfg.oracle_settings(cfg.oracle_grid((40, 40, 24), 21), SolverSettings(dt=None, turn_steps=4))
+    assert st.dt == pytest.approx(2 * math.pi / 96) and st.turn_steps == 4
+    assert cfg.oracle_settings(None, SolverSettings(dt=0.3)).dt == 0.3
 
 
 def test_perceive_command_end_to_end(tmp_path, capsys):
@@ -168,6 +175,15 @@ def test_perceive_command_end_to_end(tmp_path, capsys):
     assert data["V0"].shape == (21, 21, 11) and data["clarity"].shape == (201,)
     assert main(args) == 0 and "cache" in capsys.readouterr().out  # second run loads the solve
     assert main(["perceive", "--grid", "21x21x5", "--no-progress", "--no-cache"]) == 2  # grid does not fit
+    # Dubins with held turns, closed loop by a beam-search plan: the plan's clarity is reached in the env
+    dub = ["perceive", "--vehicle", "dubins", "--grid", "15x15x12", "--q-points", "6", "--turn-steps", "2",
+           "--beam", "20", "--no-cache", "--no-progress", "--out", str(tmp_path / "d")]
+    assert main(dub) == 0
+    out = capsys.readouterr().out
+    assert "39 steps of 0.262" in out  # 2 pi / 12 headings / 2 turn steps
+    assert "beam-search plan, width 20" in out
+    assert main([*dub[:-2], "--dt", "0.1"]) == 2  # turns held 2 steps of 0.1 s would end off the heading nodes
+    assert "whole number" in capsys.readouterr().err
 
 
 def test_fig3_script_small(tmp_path, capsys):

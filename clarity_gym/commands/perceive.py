@@ -19,7 +19,11 @@ def add_parser(sub):
     p.add_argument("--grid", default=None, help="state nodes, e.g. 101x101 or 41x41x24 (default per vehicle)")
     p.add_argument("--q-points", type=int, default=None, help="clarity nodes (default per vehicle)")
     p.add_argument("--dt", type=float, default=None,
-                   help="solver time step, s (default: 0.05; Dubins: heading spacing / max turn rate)")
+                   help="solver time step, s (default: 0.05; Dubins: heading spacing / (turn steps * max turn rate))")
+    p.add_argument("--turn-steps", type=int, default=1,
+                   help="Dubins: steps of dt a turn is held, landing on the next heading node (default: %(default)s)")
+    p.add_argument("--beam", type=int, default=0,
+                   help="closed loop by a beam-search plan of this width (0: two-step lookahead; default: %(default)s)")
     p.add_argument("--interpolation", choices=["cubic", "linear"], default="cubic")
     p.add_argument("--controls-per-axis", type=int, default=3, help="control grid per axis (default: %(default)s)")
     p.add_argument("--cache-dir", type=Path, default=None, help="oracle cache (default: $CLARITY_GYM_CACHE or ~/.cache/clarity_gym)")
@@ -42,16 +46,12 @@ def parse_grid(text):
 def solve_task(env, state_shape=None, q_points=None, settings=None, controls_per_axis=3, cache=True, cache_dir=None,
                progress=None):
     """The oracle's value function for a ClarityPerceive env's task (cached). ``settings.dt = None``
-    (or no settings) takes the task's default step, ``config.oracle_dt(grid)``."""
-    import dataclasses
-
-    from ..oracle import SolverSettings, solve
+    (or no settings) takes the task's default step, ``config.oracle_dt(grid, settings.turn_steps)``."""
+    from ..oracle import solve
 
     cfg = env.unwrapped.config
     grid = cfg.oracle_grid(state_shape, q_points)
-    settings = settings or SolverSettings(dt=None)
-    if settings.dt is None:
-        settings = dataclasses.replace(settings, dt=cfg.oracle_dt(grid))
+    settings = cfg.oracle_settings(grid, settings)
     return solve(cfg.make_problem(controls_per_axis), grid, cfg.horizon, settings,
                  cache=cache, cache_dir=cache_dir, progress=progress)
 
@@ -94,7 +94,8 @@ def run(args) -> int:
         if args.q_star is not None:
             overrides["q_star"] = args.q_star
         env = gym.make(VEHICLES[args.vehicle], **overrides)
-        settings = SolverSettings(dt=args.dt, interpolation=args.interpolation, progress=not args.no_progress)
+        settings = SolverSettings(dt=args.dt, interpolation=args.interpolation, progress=not args.no_progress,
+                                  turn_steps=args.turn_steps)
         shape = parse_grid(args.grid)
         t0 = time.perf_counter()
         vf = solve_task(env, shape, args.q_points, settings, args.controls_per_axis, not args.no_cache, args.cache_dir)
@@ -116,10 +117,15 @@ def run(args) -> int:
           f"from q0 = {cfg.q0}: {np.mean(q_min <= cfg.q0):.1%} of states; "
           f"min perceivable q0 over states: {np.nanmin(q_min):.3f} .. {np.nanmax(q_min):.3f}"
           + (f" ({np.isnan(q_min).mean():.1%} of states: none)" if np.isnan(q_min).any() else ""))
-    pol = HJBPolicy.from_env(env, value_function=vf)
+    try:
+        pol = HJBPolicy.from_env(env, value_function=vf, beam=args.beam)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     roll = rollout(env, pol)
     qT = roll["q"][-1]
-    print(f"  HJB closed loop in the env: q(T) = {qT:.4f} ({'reached' if qT >= cfg.q_star else 'missed'} q*)")
+    how = f"beam-search plan, width {args.beam}" if args.beam else "two-step lookahead"
+    print(f"  HJB closed loop in the env ({how}): q(T) = {qT:.4f} ({'reached' if qT >= cfg.q_star else 'missed'} q*)")
 
     args.out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out / f"value_{args.vehicle}.npz", V0=vf.snapshot(0.0), q_min=q_min,

@@ -111,15 +111,28 @@ class PerceiveConfig:
 
         return PerceivabilityProblem(self.make_dynamics(), self.make_sensor(), float(self.Q), controls_per_axis=controls_per_axis)
 
-    def oracle_dt(self, grid=None) -> float:
+    def oracle_dt(self, grid=None, turn_steps: int = 1) -> float:
         """The oracle's default time step for ``grid`` (default: :meth:`oracle_grid`): the env's ``dt``
-        for the single integrator; for the Dubins boat the heading spacing over the maximum turn rate, so
-        that a full turn moves the characteristic's foot exactly one heading node (no interpolation, so no
-        numerical diffusion, in heading)."""
+        for the single integrator; for the Dubins boat the heading spacing over ``turn_steps`` times the
+        maximum turn rate, so that a full turn held ``turn_steps`` steps moves the characteristic's foot
+        exactly one heading node (no interpolation, so no numerical diffusion, in heading; see
+        ``SolverSettings.turn_steps``)."""
         if self.dynamics != "dubins":
             return float(self.dt)
         grid = grid if grid is not None else self.oracle_grid()
-        return grid.spacing(2) / self.max_turn_rate
+        return grid.spacing(2) / (self.max_turn_rate * turn_steps)
+
+    def oracle_settings(self, grid=None, settings=None):
+        """``settings`` (default :class:`~clarity_gym.oracle.SolverSettings`) with ``dt = None`` replaced by
+        :meth:`oracle_dt` for ``grid`` and the settings' ``turn_steps``."""
+        import dataclasses
+
+        from ..oracle import SolverSettings
+
+        settings = settings if settings is not None else SolverSettings(dt=None)
+        if settings.dt is None:
+            settings = dataclasses.replace(settings, dt=self.oracle_dt(grid, settings.turn_steps))
+        return settings
 
     def oracle_grid(self, state_shape=None, q_points: int | None = None):
         """An :class:`~clarity_gym.oracle.OracleGrid` over this task's state space (heading periodic)."""
