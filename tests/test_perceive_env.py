@@ -195,7 +195,7 @@ def test_fig3_script_small(tmp_path, capsys):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     res = mod.main(["--si-grid", "21x21", "--si-q-points", "11", "--dubins-grid", "13x13x8", "--dubins-q-points", "6",
-                    "--dt", "0.2", "--no-cache", "--no-progress", "--out", str(tmp_path / "fig3.png")])
+                    "--dt", "0.2", "--beam", "50", "--no-cache", "--no-progress", "--out", str(tmp_path / "fig3.png")])
     assert (tmp_path / "fig3.png").stat().st_size > 20_000
     assert set(res) == {"single integrator", "Dubins boat"}
     for r in res.values():
