@@ -4,14 +4,16 @@
     grid = OracleGrid((101, 101), ((-3, 3), (-3, 3)), q_points=51)
     V = solve(problem, grid, horizon=10.0)           # cached on disk
     V.value(0.0, x0, q0); V.perceivability_domain(0.7); V.min_perceivable_q0(0.7); V.optimal_control(t, x, q)
+    plan = V.plan(0.0, x0, q0, step=0.05, beam=1000)  # an actual trajectory: plan.q_final <= true V
 
 Modules, one concern each: :mod:`.problem` (the augmented system), :mod:`.grid` (nodes, interpolation
 stencils, the box constraint), :mod:`.solver` (semi-Lagrangian DP), :mod:`.value` (the solution and its
-queries), :mod:`.cache` (on-disk cache).
+queries), :mod:`.plan` (beam-search plans scored by the value), :mod:`.cache` (on-disk cache).
 """
 
 from .cache import default_cache_dir
 from .grid import OracleGrid
+from .plan import Plan
 from .problem import PerceivabilityProblem, fingerprint
 from .solver import SolverSettings, solve, solve_params
 from .value import ValueFunction
@@ -19,6 +21,7 @@ from .value import ValueFunction
 __all__ = [
     "OracleGrid",
     "PerceivabilityProblem",
+    "Plan",
     "SolverSettings",
     "ValueFunction",
     "default_cache_dir",
