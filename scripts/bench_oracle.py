@@ -18,8 +18,10 @@ It reports the best of ``--repeats`` runs and the precompute share, for each ``-
 at six sample points. With ``--reference`` it solves each task on a much finer grid (see ``REFERENCE``)
 and prints max |V - V_ref| at the samples (target 2e-3). With ``--plans K`` it also plans from each
 sample a beam search of width K scored by the finest value at hand (``ValueFunction.plan``, env step
-0.05 s): an actual trajectory, so the clarity it reaches is a certified lower bound on the true optimum,
-which no grid value should fall below. The machine may be shared: the load average is printed.
+0.05 s) and replays it with the sensor sampled 256 times per step: an actual path, so the clarity it
+reaches in continuous time is a certified lower bound on the true optimum, which no converged grid value
+may fall below. The reference solve is cached on disk (a rerun only plans; the timed solves never use the
+cache). The machine may be shared: the load average is printed.
 """
 
 from __future__ import annotations
@@ -30,10 +32,12 @@ import os
 import time
 
 import numpy as np
+import torch
 
 import clarity_gym  # noqa: F401
 from clarity_gym.envs.perceive import PerceiveConfig
 from clarity_gym.oracle import SolverSettings, solve
+from clarity_gym.oracle.plan import play
 
 SAMPLES = {
     "single_integrator": (np.array([[-2, -2], [0, 0], [2, 2], [-2, 2], [0.6, -1.2], [-0.5, 1.5]], float),
@@ -62,12 +66,13 @@ def heading_dt(cfg: PerceiveConfig, n_headings: int, turn_steps: int = 1) -> flo
     return 2.0 * math.pi / n_headings / cfg.max_turn_rate / turn_steps
 
 
-def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progress=False, threads=1, turn_steps=1):
+def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progress=False, threads=1, turn_steps=1,
+             cache=False):
     cfg = PerceiveConfig(dynamics=vehicle)
     if dt is None:
         dt = heading_dt(cfg, shape[2], turn_steps)
     settings = SolverSettings(dt=dt, rate_samples=rate_samples, progress=progress, threads=threads, turn_steps=turn_steps)
-    return solve(cfg.make_problem(controls_per_axis), cfg.oracle_grid(shape, nq), cfg.horizon, settings, cache=False)
+    return solve(cfg.make_problem(controls_per_axis), cfg.oracle_grid(shape, nq), cfg.horizon, settings, cache=cache)
 
 
 def describe(vf) -> str:
@@ -77,11 +82,25 @@ def describe(vf) -> str:
             + (f", turns held {turns} steps" if turns > 1 else ""))
 
 
+#: sensor sub-steps per env step of the plans (the env samples 8) and of their continuous-time replay
+PLAN_RATE_SAMPLES, EXACT_RATE_SAMPLES = 32, 256
+
+
 def plan_bounds(vf, x, q, beam):
-    """Clarity reached at T by a beam-search plan (width ``beam``, env step) from every sample: a lower
-    bound on the true V there."""
+    """From every sample, a beam-search plan (width ``beam``, the env's step, the sensor sampled at
+    ``PLAN_RATE_SAMPLES`` points per step), replayed with ``EXACT_RATE_SAMPLES`` points per step: the
+    clarity that path reaches in continuous time (to ~1e-5), a lower bound on the true V there."""
     dt = PerceiveConfig().dt
-    return np.array([vf.plan(0.0, xi, qi, step=dt, beam=beam, progress=True).q_final for xi, qi in zip(x, q)])
+    out = []
+    for xi, qi in zip(x, q):
+        plan = vf.plan(0.0, xi, qi, step=dt, beam=beam, rate_samples=PLAN_RATE_SAMPLES, progress=True)
+        X = torch.as_tensor(plan.states[:1])
+        Q, T = torch.tensor([float(qi)], dtype=torch.float64), torch.zeros(1, dtype=torch.float64)
+        for u in plan.controls:
+            X, Q, T = play(vf.problem, vf.grid.project, X, torch.as_tensor(u[None]), Q, T, dt, vf.horizon,
+                           EXACT_RATE_SAMPLES)
+        out.append(float(Q[0]))
+    return np.array(out)
 
 
 def main(argv=None):
@@ -119,12 +138,12 @@ def main(argv=None):
         out[vehicle] = {"time": best, "V": v}
         if args.reference:
             r_shape, r_nq, r_dt, r_cpa, r_rs, r_turns = REFERENCE[vehicle]
-            t0 = time.perf_counter()
             ref = run_case(vehicle, r_shape, r_nq, r_dt, controls_per_axis=r_cpa, rate_samples=r_rs, progress=True,
-                           turn_steps=r_turns)
+                           turn_steps=r_turns, cache=True)  # cached on disk: a rerun (e.g. for --plans) loads it
             vr = ref.value(0.0, x, q)
             err = np.abs(v - vr).max()
-            print(f"  reference {describe(ref)} ({time.perf_counter() - t0:.0f} s): V_ref {np.round(vr, 4)}")
+            how = "from the cache" if ref.info.get("cached") else f"{ref.info['solve_time']:.0f} s"
+            print(f"  reference {describe(ref)} ({how}): V_ref {np.round(vr, 4)}")
             print(f"  max |V - V_ref| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
                   f"V - V_ref = {np.round(v - vr, 4)}")
             out[vehicle].update(V_ref=vr, err=err)
