@@ -1,9 +1,11 @@
 """Open-loop plans from the oracle's value: a beam search over control sequences scored by ``V``.
 
 A plan is an actual trajectory: every candidate is played with the problem's own dynamics and exact
-clarity steps along the path (the solver's rate sub-steps), so the clarity a plan reaches at the horizon
-is achievable, a certified lower bound on the true optimum ``V(t, x, q)`` of eq. HJB that depends on the
-grid only through the choice of controls. At each step every kept sequence is extended by every control
+clarity steps along the path (the sensor sampled at ``rate_samples`` points per step, as the env does),
+so the clarity a plan reaches at the horizon is achieved by that control sequence, a certified lower
+bound on the optimum of that model of the task (and, replayed with a fine sampling of the sensor, on
+the continuous-time optimum ``V(t, x, q)`` of eq. HJB), which depends on the grid only through the
+ranking of candidates. At each step every kept sequence is extended by every control
 of the fixed grid, scored by ``V(t + h, x+, q+)`` interpolated from the nodes (by ``q+`` itself at the
 horizon), near-duplicates (states within 1/8 of a grid spacing and clarities within 1e-4) are merged, and
 the ``beam`` best are kept. ``beam = 1`` is the greedy one-step closed loop; a wide beam keeps the
