@@ -374,8 +374,18 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
 
     t_pre = time.perf_counter() - t0
 
+    def level(V):
+        """``V`` with, for the cubic limiter, the min and max of each cell's corner values (per lower corner)."""
+        if not cubic:
+            return V, None, None
+        lo = hi = V[corners[0]]
+        for c in corners[1:]:
+            vc = V[c]
+            lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
+        return V, lo, hi
+
     V0 = torch.linspace(0.0, 1.0, n_q, dtype=dtype, device=device).expand(n_x, n_q).contiguous()  # eq. HJB_bc
-    levels = {0: V0}
+    levels = {0: level(V0)}
     keep_levels = max(steps)
     snap_taus, snaps, best = [0.0], [V0.cpu().clone()], [torch.zeros(n_x, n_q, dtype=torch.uint8)]
     show = settings.progress if progress is None else progress
@@ -388,13 +398,9 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
             if tau < h - 1e-9 * dt or (src < 0):  # the control's hold reaches past the horizon
                 parts.append(exact(g, tau))
                 continue
-            Vs = levels[src]
+            Vs, lo, hi = levels[src]
             G = g["A"] @ Vs  # V at every control's foot, for every clarity node: (n_g * n_x, n_q)
             if cubic:
-                lo = hi = Vs[corners[0]]
-                for c in corners[1:]:
-                    vc = Vs[c]
-                    lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
                 G = torch.clamp(G, min=lo.index_select(0, g["cells"]), max=hi.index_select(0, g["cells"]))
             parts.append(g["interp"](G).view(g["n"], n_x, n_q))  # in q at the exact q+ (cubic: clamped)
         Vu = parts[0] if len(parts) == 1 else torch.cat(parts)
@@ -408,7 +414,8 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
         # never above sensing at the largest rate all the time (exact, eq. closed_form_clarity): the cubic
         # interpolation in q, though clamped to its bracket, can accumulate ~1e-5 over many steps
         V = torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), tau).to(dtype)[None, :])
-        levels[k] = V
+        if k < n_steps:  # the last level is no step's source
+            levels[k] = level(V)
         levels.pop(k - keep_levels - 1, None)
         if keep:
             snap_taus.append(tau)
