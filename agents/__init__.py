@@ -11,7 +11,7 @@ register_policy("ergodic-clarity", "agents.ergodic:make_ergodic_clarity")
 register_policy("landing-nominal", "agents.cbf:make_nominal")
 register_policy("cbf-qp", "agents.cbf:make_cbf_qp")
 # Perceivability (paper Fig. 3): the HJB-optimal controller from the oracle's value function.
-register_policy("hjb", "agents.hjb:HJBPolicy")
+register_policy("hjb", "agents.hjb:make_hjb")  # "hjb", "hjb:beam=1000", "hjb:lookahead=3"
 # RL agents: saved Stable-Baselines3 models ("ppo:PATH", "sac:PATH"; agents/sb3_agent.py).
 register_policy("ppo", "agents.sb3_agent:make_ppo")
 register_policy("sac", "agents.sb3_agent:make_sac")

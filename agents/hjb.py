@@ -13,9 +13,10 @@ from clarity_gym.envs.perceive import PerceiveConfig
 from clarity_gym.oracle import SolverSettings, ValueFunction, solve
 from clarity_gym.oracle.value import check_depth
 
+from ._coverage import parse_options
 from .base import Policy
 
-__all__ = ["HJBPolicy"]
+__all__ = ["HJBPolicy", "make_hjb"]
 
 
 class HJBPolicy(Policy):
@@ -106,3 +107,11 @@ class HJBPolicy(Policy):
                 state["states"][b, k:k + len(plan.states)] = plan.states
             out[b] = state["controls"][b, k]
         return np.clip(out / self._u_high, -1.0, 1.0), state
+
+
+def make_hjb(env, arg: str | None = None, **kwargs) -> HJBPolicy:
+    """``"hjb"`` or ``"hjb:beam=1000,lookahead=2"`` (spec options override keyword arguments' defaults)."""
+    opts = parse_options(arg, {"lookahead": kwargs.pop("lookahead", 2), "beam": kwargs.pop("beam", 0)}, "hjb policy")
+    policy = HJBPolicy.from_env(env, **opts, **kwargs)
+    policy.name = "hjb"
+    return policy

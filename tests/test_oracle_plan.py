@@ -173,3 +173,11 @@ def test_hjb_policy_with_beam_replays_its_plan(dubins_small):
     assert acts.shape == (2, 1) and not np.allclose(state["controls"][0], state["controls"][1])
     with pytest.raises(ValueError, match="beam"):
         make_policy("hjb", env, value_function=vf, beam=-1)
+    # the spec string takes the options too (e.g. clarity-gym evaluate --policy hjb:beam=1000)
+    spec = make_policy("hjb:beam=100,lookahead=3", env, value_function=vf)
+    assert (spec.beam, spec.lookahead, spec.name) == (100, 3, "hjb")
+    env.reset(seed=0)
+    o0, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(spec.predict(o0)[0], plan.controls[0])
+    with pytest.raises(ValueError, match="unknown option"):
+        make_policy("hjb:beams=10", env, value_function=vf)
