@@ -91,16 +91,14 @@ def plan_bounds(vf, x, q, beam):
     ``PLAN_RATE_SAMPLES`` points per step), replayed with ``EXACT_RATE_SAMPLES`` points per step: the
     clarity that path reaches in continuous time (to ~1e-5), a lower bound on the true V there."""
     dt = PerceiveConfig().dt
-    out = []
-    for xi, qi in zip(x, q):
-        plan = vf.plan(0.0, xi, qi, step=dt, beam=beam, rate_samples=PLAN_RATE_SAMPLES, progress=True)
-        X = torch.as_tensor(plan.states[:1])
-        Q, T = torch.tensor([float(qi)], dtype=torch.float64), torch.zeros(1, dtype=torch.float64)
-        for u in plan.controls:
-            X, Q, T = play(vf.problem, vf.grid.project, X, torch.as_tensor(u[None]), Q, T, dt, vf.horizon,
-                           EXACT_RATE_SAMPLES)
-        out.append(float(Q[0]))
-    return np.array(out)
+    plans = [vf.plan(0.0, xi, qi, step=dt, beam=beam, rate_samples=PLAN_RATE_SAMPLES, progress=True)
+             for xi, qi in zip(x, q)]
+    X = torch.as_tensor(np.stack([p.states[0] for p in plans]))  # all samples' paths replayed together
+    Q, T = torch.as_tensor(np.asarray(q, dtype=np.float64)), torch.zeros(len(plans), dtype=torch.float64)
+    for k in range(len(plans[0].controls)):
+        U = torch.as_tensor(np.stack([p.controls[k] for p in plans]))
+        X, Q, T = play(vf.problem, vf.grid.project, X, U, Q, T, dt, vf.horizon, EXACT_RATE_SAMPLES)
+    return Q.numpy()
 
 
 def main(argv=None):
