@@ -27,7 +27,6 @@ cache). The machine may be shared: the load average is printed.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import time
 
@@ -61,18 +60,13 @@ def load() -> str:
     return f"load avg {one:.2f} (1 min) {five:.2f} (5 min) on {os.cpu_count()} CPUs"
 
 
-def heading_dt(cfg: PerceiveConfig, n_headings: int, turn_steps: int = 1) -> float:
-    """The time step that, held ``turn_steps`` times, turns by exactly one heading node at the maximum rate."""
-    return 2.0 * math.pi / n_headings / cfg.max_turn_rate / turn_steps
-
-
 def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progress=False, threads=1, turn_steps=1,
              cache=False):
     cfg = PerceiveConfig(dynamics=vehicle)
-    if dt is None:
-        dt = heading_dt(cfg, shape[2], turn_steps)
+    grid = cfg.oracle_grid(shape, nq)
     settings = SolverSettings(dt=dt, rate_samples=rate_samples, progress=progress, threads=threads, turn_steps=turn_steps)
-    return solve(cfg.make_problem(controls_per_axis), cfg.oracle_grid(shape, nq), cfg.horizon, settings, cache=cache)
+    settings = cfg.oracle_settings(grid, settings)  # dt None: heading spacing / (turn steps * max turn rate)
+    return solve(cfg.make_problem(controls_per_axis), grid, cfg.horizon, settings, cache=cache)
 
 
 def describe(vf) -> str:
