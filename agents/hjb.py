@@ -94,12 +94,13 @@ class HJBPolicy(Policy):
     def _replay(self, t, x, q, state):
         """The planned control of each row at its step, planning anew where the state left the plan."""
         dt, N = self.config.dt, self.config.n_steps
+        angles = self.value_function.problem.dynamics.angle_dims
         out = np.zeros((len(x), len(self._u_high)))
         for b in range(len(x)):
             k = min(round(t[b] / dt), N - 1)
             d = x[b] - state["states"][b, k]
-            if x.shape[1] > 2:  # headings compare on the circle
-                d[2:] = np.remainder(d[2:] + np.pi, 2 * np.pi) - np.pi
+            for a in angles:  # headings compare on the circle
+                d[a] = np.remainder(d[a] + np.pi, 2 * np.pi) - np.pi
             if not np.all(np.abs(d) <= 1e-4):  # fresh episode (NaN) or off the plan: plan from here
                 plan = self.value_function.plan(t[b], x[b], q[b], step=dt, beam=self.beam,
                                                 rate_samples=self.config.rate_samples)
