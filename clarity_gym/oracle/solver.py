@@ -282,12 +282,11 @@ def hold_steps(problem: PerceivabilityProblem, grid: OracleGrid, settings: Solve
             continue
         off = float((nodes - torch.round(nodes)).abs().max())
         if off > 1e-6:
-            u = problem.control_set()[k].tolist()
-            a = angles[0]
-            rate = abs(float(nodes.reshape(-1)[0])) * grid.spacing(a) / (m * settings.dt)
-            raise ValueError(f"solver setting 'turn_steps'={m} with dt={settings.dt!r}: control {u} turns the heading "
-                             f"by {float(nodes.reshape(-1)[0]):.6g} grid nodes, not a whole number; use dt = heading spacing / "
-                             f"(turn_steps * turn rate) = {grid.spacing(a) / (m * rate):.6g}")
+            moved = float(nodes.reshape(-1)[0])
+            raise ValueError(f"solver setting 'turn_steps'={m} with dt={settings.dt!r}: control "
+                             f"{problem.control_set()[k].tolist()} turns the heading by {moved:.6g} grid nodes, not a "
+                             f"whole number; use dt = heading spacing / (turn_steps * turn rate) = "
+                             f"{settings.dt / abs(moved):.6g}")
         steps.append(m)
     return steps
 
