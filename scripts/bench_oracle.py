@@ -1,7 +1,7 @@
 """Speed and accuracy of the perceivability oracle on the Fig. 3 tasks (10 s horizon).
 
     python scripts/bench_oracle.py [--repeats 2] [--threads 1 2] [--reference] [--plans 20000]
-                                   [--vehicles dubins] [--turn-steps 4]
+                                   [--vehicles dubins] [--turn-steps 4] [--fine-reference]
 
 Times, with the cache off, the benchmark solve of each vehicle with the default settings (cubic
 interpolation, hold controls where the dynamics allow, 8 rate samples per step, 3 controls per axis):
@@ -16,7 +16,8 @@ interpolation, hold controls where the dynamics allow, 8 rate samples per step, 
 
 It reports the best of ``--repeats`` runs and the precompute share, for each ``--threads`` count, and V
 at six sample points. With ``--reference`` it solves each task on a much finer grid (see ``REFERENCE``)
-and prints max |V - V_ref| at the samples (target 2e-3). With ``--plans K`` it also plans from each
+and prints max |V - V_ref| at the samples (target 2e-3); ``--fine-reference`` adds, for the Dubins boat, a
+solve with four times the benchmark's nodes in x and in heading (``FINE_REFERENCE``). With ``--plans K`` it also plans from each
 sample a beam search of width K scored by the finest value at hand (``ValueFunction.plan``, env step
 0.05 s) and replays it with the sensor sampled 256 times per step: an actual path, so the clarity it
 reaches in continuous time is a certified lower bound on the true optimum, which no converged grid value
@@ -49,6 +50,10 @@ BENCH = {"single_integrator": ((100, 100), 51, 0.05), "dubins": ((40, 40, 24), 2
 #: vehicle -> (state nodes, clarity nodes, dt, controls per axis, rate samples, turn steps) of the
 #: reference (Dubins: twice the nodes in x and in heading, turns held 4 steps of 0.033 s: ~4 min.)
 REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16, 1), "dubins": ((79, 79, 48), 21, None, 3, 8, 4)}
+#: ``--fine-reference`` (Dubins only): four times the benchmark's nodes in x and in heading, turns held 4 steps
+#: of 0.016 s, 16 clarity nodes (V is smooth in q: 21 -> 11 nodes moves V by <= 5e-4 on 40 x 40 x 24);
+#: V(0) only, not cached (~45 min and ~8 GB on the dev machine)
+FINE_REFERENCE = {"dubins": ((159, 159, 96), 16, None, 3, 8, 4)}
 #: the Dubins benchmark's turn steps (``--turn-steps``)
 TURN_STEPS = 4
 TARGET_S = {"single_integrator": 15.0, "dubins": 20.0}
@@ -61,10 +66,11 @@ def load() -> str:
 
 
 def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progress=False, threads=1, turn_steps=1,
-             cache=False):
+             cache=False, snapshot_dt=0.5):
     cfg = PerceiveConfig(dynamics=vehicle)
     grid = cfg.oracle_grid(shape, nq)
-    settings = SolverSettings(dt=dt, rate_samples=rate_samples, progress=progress, threads=threads, turn_steps=turn_steps)
+    settings = SolverSettings(dt=dt, rate_samples=rate_samples, progress=progress, threads=threads, turn_steps=turn_steps,
+                              snapshot_dt=snapshot_dt)
     settings = cfg.oracle_settings(grid, settings)  # dt None: heading spacing / (turn steps * max turn rate)
     return solve(cfg.make_problem(controls_per_axis), grid, cfg.horizon, settings, cache=cache)
 
@@ -104,6 +110,8 @@ def main(argv=None):
     p.add_argument("--dubins-dt", type=float, default=None, help="Dubins dt (default: heading spacing / max turn rate)")
     p.add_argument("--turn-steps", type=int, default=TURN_STEPS, help=f"Dubins: steps a turn is held (default {TURN_STEPS})")
     p.add_argument("--reference", action="store_true", help="also solve the finer references (minutes)")
+    p.add_argument("--fine-reference", action="store_true",
+                   help="Dubins: also solve 159 x 159 x 96 x 16 (4x the benchmark in x and heading; ~45 min, ~8 GB)")
     p.add_argument("--plans", type=int, default=0, metavar="K",
                    help="also plan from each sample with a beam of width K: certified lower bounds (minutes for K = 20000)")
     args = p.parse_args(argv)
@@ -139,6 +147,17 @@ def main(argv=None):
             print(f"  max |V - V_ref| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
                   f"V - V_ref = {np.round(v - vr, 4)}")
             out[vehicle].update(V_ref=vr, err=err)
+        if args.fine_reference and vehicle in FINE_REFERENCE:
+            f_shape, f_nq, f_dt, f_cpa, f_rs, f_turns = FINE_REFERENCE[vehicle]
+            fine = run_case(vehicle, f_shape, f_nq, f_dt, controls_per_axis=f_cpa, rate_samples=f_rs, progress=True,
+                            turn_steps=f_turns, snapshot_dt=PerceiveConfig().horizon)
+            vf_ = fine.value(0.0, x, q)
+            err = np.abs(v - vf_).max()
+            print(f"  fine reference {describe(fine)} ({fine.info['solve_time']:.0f} s): V_fine {np.round(vf_, 4)}")
+            print(f"  max |V - V_fine| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
+                  f"V - V_fine = {np.round(v - vf_, 4)}"
+                  + (f"; V_ref - V_fine = {np.round(out[vehicle]['V_ref'] - vf_, 4)}" if args.reference else ""))
+            out[vehicle].update(V_fine=vf_, err_fine=err)
         if args.plans:
             scorer = ref if args.reference else vf
             t0 = time.perf_counter()

@@ -40,18 +40,22 @@ def test_demo_command_writes_a_frame(tmp_path, capsys):
 
 
 def test_oracle_benchmark_on_small_grids(tmp_path, monkeypatch, capsys):
-    """bench_oracle's code paths (timing, held turns, reference, plan bounds) run on small grids and print
+    """bench_oracle's code paths (timing, held turns, references, plan bounds) run on small grids and print
     V against the reference and against the clarity the plans reach."""
     monkeypatch.setenv("CLARITY_GYM_CACHE", str(tmp_path))
     mod = load("bench_oracle")
     monkeypatch.setattr(mod, "BENCH", {"single_integrator": ((13, 13), 6, 0.25), "dubins": ((13, 13, 12), 6, None)})
     monkeypatch.setattr(mod, "REFERENCE", {"single_integrator": ((16, 16), 6, 0.25, 3, 8, 1),
                                            "dubins": ((16, 16, 12), 6, None, 3, 8, 2)})
+    monkeypatch.setattr(mod, "FINE_REFERENCE", {"dubins": ((16, 16, 24), 6, None, 3, 8, 2)})
     monkeypatch.setattr(mod, "PLAN_RATE_SAMPLES", 4)
     monkeypatch.setattr(mod, "EXACT_RATE_SAMPLES", 8)
-    out = mod.main(["--repeats", "1", "--reference", "--plans", "5", "--turn-steps", "2"])
+    out = mod.main(["--repeats", "1", "--reference", "--fine-reference", "--plans", "5", "--turn-steps", "2"])
     text = capsys.readouterr().out
     assert "turns held 2 steps" in text and "max |V - V_ref|" in text and "V - plan" in text
+    assert "max |V - V_fine|" in text and "16x16x24" in text
+    fine = out["dubins"]["V_fine"]
+    assert fine.shape == (6,) and np.all((fine >= 0) & (fine <= 1)) and "V_fine" not in out["single_integrator"]
     for r in out.values():
         assert r["time"] > 0 and r["V"].shape == (6,) and r["plans"].shape == (6,)
         assert np.all((r["plans"] >= 0) & (r["plans"] <= 1))
