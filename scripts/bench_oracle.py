@@ -2,6 +2,7 @@
 
     python scripts/bench_oracle.py [--repeats 2] [--threads 1 2] [--reference] [--plans 20000]
                                    [--vehicles dubins] [--turn-steps 4] [--fine-reference]
+                                   [--interpolation quintic]
 
 Times, with the cache off, the benchmark solve of each vehicle with the default settings (cubic
 interpolation, hold controls where the dynamics allow, 8 rate samples per step, 3 controls per axis):
@@ -66,18 +67,18 @@ def load() -> str:
 
 
 def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progress=False, threads=1, turn_steps=1,
-             cache=False, snapshot_dt=0.5):
+             cache=False, snapshot_dt=0.5, interpolation="cubic"):
     cfg = PerceiveConfig(dynamics=vehicle)
     grid = cfg.oracle_grid(shape, nq)
     settings = SolverSettings(dt=dt, rate_samples=rate_samples, progress=progress, threads=threads, turn_steps=turn_steps,
-                              snapshot_dt=snapshot_dt)
+                              snapshot_dt=snapshot_dt, interpolation=interpolation)
     settings = cfg.oracle_settings(grid, settings)  # dt None: heading spacing / (turn steps * max turn rate)
     return solve(cfg.make_problem(controls_per_axis), grid, cfg.horizon, settings, cache=cache)
 
 
 def describe(vf) -> str:
     turns = vf.info.get("turn_steps", 1)
-    return (f"{'x'.join(map(str, vf.grid.shape))}, dt {vf.dt:.4g} s ({vf.info['n_steps']} steps), "
+    return (f"{'x'.join(map(str, vf.grid.shape))}, {vf.info['interpolation']}, dt {vf.dt:.4g} s ({vf.info['n_steps']} steps), "
             f"{vf.info['n_controls']} controls, {vf.info['rate_samples']} rate samples"
             + (f", turns held {turns} steps" if turns > 1 else ""))
 
@@ -109,6 +110,8 @@ def main(argv=None):
     p.add_argument("--si-dt", type=float, default=None, help="single-integrator dt (default 0.05 s)")
     p.add_argument("--dubins-dt", type=float, default=None, help="Dubins dt (default: heading spacing / max turn rate)")
     p.add_argument("--turn-steps", type=int, default=TURN_STEPS, help=f"Dubins: steps a turn is held (default {TURN_STEPS})")
+    p.add_argument("--interpolation", default="cubic", choices=["cubic", "quintic", "linear"],
+                   help="the timed solves' interpolation in x (the references stay cubic)")
     p.add_argument("--reference", action="store_true", help="also solve the finer references (minutes)")
     p.add_argument("--fine-reference", action="store_true",
                    help="Dubins: also solve 159 x 159 x 96 x 16 (4x the benchmark in x and heading; ~45 min, ~8 GB)")
@@ -123,7 +126,7 @@ def main(argv=None):
         for threads in args.threads:
             times, vf = [], None
             for _ in range(args.repeats):
-                vf = run_case(vehicle, shape, nq, dt, threads=threads,
+                vf = run_case(vehicle, shape, nq, dt, threads=threads, interpolation=args.interpolation,
                               turn_steps=args.turn_steps if vehicle == "dubins" else 1)
                 times.append((vf.info["solve_time"], vf.info["precompute_time"]))
             best, pre = min(times)

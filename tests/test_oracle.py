@@ -1,6 +1,7 @@
 """The perceivability oracle: analytic cases, bounds, monotonicity, refinement, the closed loop, bad
 input and the cache (small grids; the converged numbers are in scripts/bench_oracle.py)."""
 
+import dataclasses
 import math
 import shutil
 
@@ -41,7 +42,7 @@ def fig3_small():
 
 
 # ------------------------------------------------------------------------------ analytic cases
-@pytest.mark.parametrize("interpolation", ["cubic", "linear"])
+@pytest.mark.parametrize("interpolation", ["cubic", "quintic", "linear"])
 def test_no_sensing_gives_pure_decay(interpolation):
     """C = 0 everywhere: V(0, x, q0) = q0 / (1 + Q q0 T)."""
     Q, T = 0.05, 6.0
@@ -50,16 +51,18 @@ def test_no_sensing_gives_pure_decay(interpolation):
                                                                  progress=False, threads=1), cache=False)
     q = np.linspace(0, 1, 21)
     ref = q / (1 + Q * q * T)
-    tol = 1e-5 if interpolation == "cubic" else 3e-3
+    tol = 3e-3 if interpolation == "linear" else 1e-5
     np.testing.assert_allclose(vf.snapshot(0.0), np.broadcast_to(ref, (9, 9, 21)), atol=tol)
     # off-node query in q and x
     np.testing.assert_allclose(vf.value(0.0, np.array([0.37, -1.1]), 0.33), 0.33 / (1 + Q * 0.33 * T), atol=tol)
 
 
-def test_sensing_everywhere_gives_closed_form():
+@pytest.mark.parametrize("interpolation", ["cubic", "quintic"])
+def test_sensing_everywhere_gives_closed_form(interpolation):
     """C = 1 everywhere: V equals the paper's closed form (eq. closed_form_clarity) after T, at every t."""
     p = si_problem(RegionSensor((-10.0, -10.0), (10.0, 10.0)))
-    vf = solve(p, OracleGrid((5, 5), BOX, 41), 10.0, SolverSettings(dt=0.1, dtype="float64", progress=False, threads=1), cache=False)
+    vf = solve(p, OracleGrid((5, 5), BOX, 41), 10.0, SolverSettings(dt=0.1, dtype="float64", progress=False, threads=1,
+                                                                    interpolation=interpolation), cache=False)
     q = np.linspace(0, 1, 41)
     for t in (0.0, 4.0, 10.0):
         ref = closed_form_clarity(10.0 - t, q, 1.0, 1.0, 0.001) if t < 10 else q
@@ -80,6 +83,47 @@ def test_bounds_and_monotone_in_q(fig3_small):
         assert np.all(np.diff(V, axis=-1) >= -1e-12)
     # the region itself must help: strictly above pure decay from inside the square at q0 = 0
     assert vf.value(0.0, np.array([0.0, 1.2]), 0.0) > 0.5
+
+
+def test_quintic_solve_is_bounded_monotone_and_keyed_apart(fig3_small):
+    """The 6-point scheme keeps the bounds and monotonicity of the cubic one, differs from it only by
+    discretisation (a few 1e-3 on 31 x 31), and never shares its cache entry."""
+    cfg, cubic = fig3_small
+    s = SolverSettings(dt=0.1, dtype="float64", progress=False, threads=1, interpolation="quintic")
+    vf = solve(cfg.make_problem(), cfg.oracle_grid((31, 31), 21), 10.0, s, cache=False)
+    q = np.linspace(0, 1, 21)
+    V = vf.snapshot(0.0)
+    assert np.all(V <= closed_form_clarity(10.0, q, 1.0, 1.0, 0.001) + 1e-9)
+    assert np.all(V >= q / (1 + 0.001 * q * 10.0) - 1e-9)
+    assert np.all(np.diff(V, axis=-1) >= -1e-12)
+    pts, qs = np.array([[-2.0, -2.0], [0.0, 0.0], [2.0, 2.0]]), np.array([0.0, 0.0, 0.3])
+    diff = vf.value(0.0, pts, qs) - cubic.value(0.0, pts, qs)
+    assert 0 < np.abs(diff).max() < 0.01, diff
+    p = cfg.make_problem()
+    assert solve_params(p, vf.grid, 10.0, s) != solve_params(p, vf.grid, 10.0, dataclasses.replace(s, interpolation="cubic"))
+
+
+@pytest.mark.parametrize("order, degree", [("linear", 1), ("cubic", 2), ("quintic", 5)])
+def test_grid_stencils_reproduce_polynomials(order, degree):
+    """Each state stencil's weights sum to 1, reproduce polynomials of its degree (Keys' cubic: quadratics;
+    6-point Lagrange: quintics) away from the bounds, and return a node's value exactly on a node."""
+    g = OracleGrid((13, 11), ((-3.0, 3.0), (0.0, 2.0)), 5)
+    rng = np.random.default_rng(1)
+    x = torch.as_tensor(np.column_stack([rng.uniform(-1.5, 1.5, 64), rng.uniform(0.6, 1.4, 64)]))
+    nodes = g.nodes()
+    idx, w = g.stencil(x, order)
+    assert idx.shape[-1] == {"linear": 4, "cubic": 16, "quintic": 36}[order]
+    torch.testing.assert_close(w.sum(-1), torch.ones(64, dtype=w.dtype))
+
+    def f(p):
+        return (0.3 * p[..., 0] - 0.7 * p[..., 1]) ** degree + p[..., 0] - 2.0 * p[..., 1] ** (degree - 1)
+
+    torch.testing.assert_close((w * f(nodes)[idx]).sum(-1), f(x), atol=1e-9, rtol=0)
+    on = nodes[[5, 40, 77]]
+    idx, w = g.stencil(on, order)
+    torch.testing.assert_close((w * f(nodes)[idx]).sum(-1), f(on), atol=1e-12, rtol=0)
+    with pytest.raises(ValueError, match="interpolation order"):
+        g.stencil(x, "septic")
 
 
 def test_terminal_condition_and_snapshots(fig3_small):
@@ -237,8 +281,8 @@ def test_bad_q_star_raises(fig3_small, q_star):
 def test_bad_settings_and_problem_raise():
     with pytest.raises(ValueError, match="dt"):
         SolverSettings(dt=0.0)
-    with pytest.raises(ValueError, match="interpolation"):
-        SolverSettings(interpolation="quintic")
+    with pytest.raises(ValueError, match="interpolation.*'septic'"):
+        SolverSettings(interpolation="septic")
     with pytest.raises(ValueError, match="Q"):
         si_problem(Q=-1.0)
     with pytest.raises(ValueError, match="controls"):

@@ -24,7 +24,7 @@ def add_parser(sub):
                    help="Dubins: steps of dt a turn is held, landing on the next heading node (default: %(default)s)")
     p.add_argument("--beam", type=int, default=0,
                    help="closed loop by a beam-search plan of this width (0: two-step lookahead; default: %(default)s)")
-    p.add_argument("--interpolation", choices=["cubic", "linear"], default="cubic")
+    p.add_argument("--interpolation", choices=["cubic", "linear", "quintic"], default="cubic")
     p.add_argument("--controls-per-axis", type=int, default=3, help="control grid per axis (default: %(default)s)")
     p.add_argument("--cache-dir", type=Path, default=None, help="oracle cache (default: $CLARITY_GYM_CACHE or ~/.cache/clarity_gym)")
     p.add_argument("--no-cache", action="store_true", help="always solve, store nothing")

@@ -18,7 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["OracleGrid"]
+__all__ = ["INTERPOLATIONS", "OracleGrid"]
+
+#: interpolation orders of the state axes (the clarity axis is cubic for all but ``"linear"``)
+INTERPOLATIONS = ("cubic", "linear", "quintic")
 
 
 def _keys_kernel(t):
@@ -28,6 +31,23 @@ def _keys_kernel(t):
     near = 1.5 * t3 - 2.5 * t2 + 1.0
     far = -0.5 * t3 + 2.5 * t2 - 4.0 * t + 2.0
     return torch.where(t <= 1.0, near, torch.where(t < 2.0, far, torch.zeros_like(t)))
+
+
+#: node offsets (from the lower node of the cell) of each stencil: Keys' cubic and 6-point Lagrange
+_OFFSETS = {"cubic": (-1, 0, 1, 2), "quintic": (-2, -1, 0, 1, 2, 3)}
+
+
+def _lagrange_weights(a, offsets):
+    """Lagrange weights at ``a`` (in cell units) on the nodes ``offsets``: reproduce polynomials of degree
+    ``len(offsets) - 1``; exactly 1 and 0 on a node."""
+    w = []
+    for j in offsets:
+        wj = torch.ones_like(a)
+        for m in offsets:
+            if m != j:
+                wj = wj * (a - m) / (j - m)
+        w.append(wj)
+    return w
 
 
 @dataclass(frozen=True)
@@ -117,7 +137,8 @@ class OracleGrid:
 
     # -- interpolation stencils --------------------------------------------------------------------
     def _axis_stencil(self, c: torch.Tensor, axis: int, order: str):
-        """Node indices and weights along one axis: ``order='linear'`` (2 nodes) or ``'cubic'`` (4)."""
+        """Node indices and weights along one axis: ``order='linear'`` (2 nodes), ``'cubic'`` (4, Keys) or
+        ``'quintic'`` (6, Lagrange). Near a bound the stencil repeats the end node (no extrapolation)."""
         lo, _ = self.state_bounds[axis]
         n = self.state_shape[axis]
         s = (c - lo) / self.spacing(axis)
@@ -134,17 +155,18 @@ class OracleGrid:
             wrap = lambda i: i.clamp(0, n - 1)
         if order == "linear":
             return [wrap(i0), wrap(i0 + 1)], [1.0 - a, a]
-        offsets = (-1, 0, 1, 2)
-        return [wrap(i0 + o) for o in offsets], [_keys_kernel(a - o) for o in offsets]
+        offsets = _OFFSETS[order]
+        w = [_keys_kernel(a - o) for o in offsets] if order == "cubic" else _lagrange_weights(a, offsets)
+        return [wrap(i0 + o) for o in offsets], w
 
     def stencil(self, x: torch.Tensor, order: str = "linear"):
         """Tensor-product interpolation stencil of points ``x (..., ndim)`` on the state nodes.
 
-        Returns ``(index, weight)``, each ``(..., k)`` with ``k = 2**ndim`` (linear) or ``4**ndim``
-        (cubic): flat state-node indices and weights summing to 1.
+        Returns ``(index, weight)``, each ``(..., k)`` with ``k = 2**ndim`` (linear), ``4**ndim``
+        (cubic) or ``6**ndim`` (quintic): flat state-node indices and weights summing to 1.
         """
-        if order not in ("linear", "cubic"):
-            raise ValueError(f"interpolation order must be 'linear' or 'cubic', got {order!r}")
+        if order not in INTERPOLATIONS:
+            raise ValueError(f"interpolation order must be one of {list(INTERPOLATIONS)}, got {order!r}")
         per_axis = [self._axis_stencil(x[..., i], i, order) for i in range(self.ndim)]
         strides = np.cumprod((1,) + self.state_shape[::-1])[::-1][1:]
         idx, w = [], []

@@ -15,7 +15,7 @@ viscosity solution of eq. HJB; it needs no CFL condition.
 Because ``q`` carries no control and ``f`` does not depend on ``q``, the feet ``X`` and their
 interpolation weights are the same for every clarity node: they form one sparse matrix ``A`` of shape
 ``(n_u * n_x, n_x)``, built once. A step is then one sparse-dense product ``A @ V`` (``V`` is
-``(n_x, n_q)``), a clamp of the cubic interpolant to the range of its cell's corner values (so ``V``
+``(n_x, n_q)``), a clamp of the cubic (or quintic) interpolant to the range of its cell's corner values (so ``V``
 never leaves the range of its data: ``0 <= V <= 1``, no overshoot past the sensing-everywhere value),
 an interpolation in ``q`` at the precomputed ``q+`` (cubic, clamped likewise), a max over controls and a
 clamp to the exact sensing-everywhere bound (the closed-form clarity at the largest rate).
@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 from ..clarity import clarity_step
 from . import cache as _cache
-from .grid import OracleGrid
+from .grid import INTERPOLATIONS, OracleGrid
 from .problem import PerceivabilityProblem, path_clarity
 from .value import ValueFunction, _threads
 
@@ -48,8 +48,9 @@ class SolverSettings:
 
     ``dt``: time step (s; the horizon is split into ``ceil(T / dt)`` equal steps). ``interpolation``:
     ``"cubic"`` (Keys' cubic convolution in every state axis and in
-    ``q``, clamped to the range of the bracketing nodes' values) or ``"linear"`` (multilinear: monotone,
-    first order). ``snapshot_dt``: keep ``V`` every this many seconds of
+    ``q``, clamped to the range of the bracketing nodes' values), ``"quintic"`` (the same with 6-point
+    Lagrange interpolation in the state axes: ~10% slower, closer to the converged value on the Fig. 3
+    tasks) or ``"linear"`` (multilinear: monotone, first order). ``snapshot_dt``: keep ``V`` every this many seconds of
     time-to-go (rounded to whole steps; the terminal and initial values are always kept).
     ``rate_samples``: sub-steps per step along which the information rate is sampled (see the module).
     ``turn_steps``: for dynamics with a heading (an angle axis driven by the control, the Dubins boat),
@@ -83,8 +84,9 @@ class SolverSettings:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"solver setting {key!r} must be a positive finite number, got {v!r}")
-        if self.interpolation not in ("cubic", "linear"):
-            raise ValueError(f"solver setting 'interpolation' must be 'cubic' or 'linear', got {self.interpolation!r}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f"solver setting 'interpolation' must be one of {list(INTERPOLATIONS)}, "
+                             f"got {self.interpolation!r}")
         if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
             raise ValueError(f"solver setting 'threads' must be a positive integer or None, got {self.threads!r}")
         for key in ("rate_samples", "turn_steps"):
@@ -249,10 +251,11 @@ def _characteristics(problem, grid, dt, order, dtype, device, rate_samples=1, wh
         A = A.to_sparse_csr()
     gamma = torch.cat(gammas)  # (n_u * n_x, rate_samples)
     values, inverse = torch.unique(gamma, dim=0, return_inverse=True)
+    q_order = "linear" if order == "linear" else "cubic"  # in q: cubic for every higher order in x
     if len(values) <= MAX_RATE_GROUPS:
-        interp = _GroupedClarityInterp(grid, values, inverse, float(problem.Q), dt, order, dtype, device)
+        interp = _GroupedClarityInterp(grid, values, inverse, float(problem.Q), dt, q_order, dtype, device)
     else:
-        interp = _RowClarityInterp(grid, gamma, float(problem.Q), dt, order, dtype, device)
+        interp = _RowClarityInterp(grid, gamma, float(problem.Q), dt, q_order, dtype, device)
     return A, torch.cat(cells), interp, n_u, float(gamma.max())
 
 
@@ -345,7 +348,7 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
         taus = [0.0] + [first + (j - 1) * dt for j in range(1, n_steps + 1)]
     every = max(1, int(round(settings.snapshot_dt / dt)))
     t0 = time.perf_counter()
-    cubic = settings.interpolation == "cubic"
+    cubic = settings.interpolation != "linear"  # limited to each cell's corner range (cubic, quintic)
     # controls grouped by how many steps they are held: each group has its own characteristics
     groups = []
     for m in sorted(set(steps)):

@@ -107,8 +107,8 @@ class ValueFunction:
     def _value(self, t, x, q):
         """``V(t, x, q)`` for states ``x (..., n)``, clarities ``q (...)`` and times ``t`` (scalar or ``(...)``).
 
-        Interpolates with the solver's scheme (cubic in state and clarity, clamped to the bracketing
-        nodes' range, or multilinear) and linearly in time. Returns the type of ``x`` (numpy or torch).
+        Interpolates with the solver's scheme (cubic or quintic in state, cubic in clarity, clamped to
+        the bracketing nodes' range, or multilinear) and linearly in time. Returns the type of ``x`` (numpy or torch).
         """
         is_torch = isinstance(x, torch.Tensor)
         xt, qt = _as_tensor(x), _as_tensor(q)
@@ -117,10 +117,11 @@ class ValueFunction:
         xt = xt.expand(*batch, xt.shape[-1]).reshape(-1, xt.shape[-1])
         qt = qt.expand(batch).reshape(-1)
         g = self.grid
-        cubic = self.info.get("interpolation", "linear") == "cubic"
+        order = self.info.get("interpolation", "linear")
+        cubic = order != "linear"  # cubic or quintic in x (limited), cubic in q
         xp = g.project(xt)
         lin_idx, lin_w = g.stencil(xp, "linear")  # (P, 2^n)
-        idx, w = g.stencil(xp, "cubic") if cubic else (lin_idx, lin_w)
+        idx, w = g.stencil(xp, order) if cubic else (lin_idx, lin_w)
         if cubic:
             qi, qw, br = g.q_stencil_cubic(qt)
         else:
@@ -181,7 +182,7 @@ class ValueFunction:
 
     def _interp_q(self, rows: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """Interpolate value rows ``(R, n_q)`` at clarities ``q (R,)`` with the solver's scheme in ``q``."""
-        if self.info.get("interpolation", "linear") == "cubic":
+        if self.info.get("interpolation", "linear") != "linear":
             qi, qw, br = self.grid.q_stencil_cubic(q)
             vals = rows.gather(1, qi)
             v = (vals * qw).sum(-1)
