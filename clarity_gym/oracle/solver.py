@@ -235,7 +235,7 @@ def _characteristics(problem, grid, dt, order, dtype, device, rate_samples=1, wh
         foot = grid.project(problem.dynamics.step(X.clone(), u, dt))
         idx, w = grid.stencil(foot, order)
         # drop zero weights: a foot on a node of some axis (a heading-exact turn, a held coordinate)
-        # needs 1 of that axis's 4 cubic weights; |w| <= 1e-12 is rounding residue of such a zero
+        # needs 1 of that axis's 4 cubic (6 quintic) weights; |w| <= 1e-12 is rounding residue of such a zero
         keep = (w.abs() > 1e-12).reshape(-1)
         rows.append((torch.arange(n_x, device=device) + k * n_x)[:, None].expand_as(idx).reshape(-1)[keep])
         cols.append(idx.reshape(-1)[keep])
@@ -348,7 +348,7 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
         taus = [0.0] + [first + (j - 1) * dt for j in range(1, n_steps + 1)]
     every = max(1, int(round(settings.snapshot_dt / dt)))
     t0 = time.perf_counter()
-    cubic = settings.interpolation != "linear"  # limited to each cell's corner range (cubic, quintic)
+    limited = settings.interpolation != "linear"  # cubic, quintic: clamped to each cell's corner range
     # controls grouped by how many steps they are held: each group has its own characteristics
     groups = []
     for m in sorted(set(steps)):
@@ -359,7 +359,7 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
     gamma_max = max(g["gamma_max"] for g in groups)
     order = torch.tensor([k for g in groups for k in g["which"]])  # stacked row -> control index
     n_u = len(order)
-    corners = [c.to(device) for c in grid.cell_corners()] if cubic else None
+    corners = [c.to(device) for c in grid.cell_corners()] if limited else None
     n_x, n_q = grid.n_states, grid.q_points
     qn = torch.linspace(0.0, 1.0, n_q, dtype=torch.float64, device=device)
     X = grid.nodes(torch.float64, device)
@@ -377,8 +377,8 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
     t_pre = time.perf_counter() - t0
 
     def level(V):
-        """``V`` with, for the cubic limiter, the min and max of each cell's corner values (per lower corner)."""
-        if not cubic:
+        """``V`` with, for the limiter, the min and max of each cell's corner values (per lower corner)."""
+        if not limited:
             return V, None, None
         lo = hi = V[corners[0]]
         for c in corners[1:]:
@@ -402,7 +402,7 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
                 continue
             Vs, lo, hi = levels[src]
             G = g["A"] @ Vs  # V at every control's foot, for every clarity node: (n_g * n_x, n_q)
-            if cubic:
+            if limited:
                 G = torch.clamp(G, min=lo.index_select(0, g["cells"]), max=hi.index_select(0, g["cells"]))
             parts.append(g["interp"](G).view(g["n"], n_x, n_q))  # in q at the exact q+ (cubic: clamped)
         Vu = parts[0] if len(parts) == 1 else torch.cat(parts)

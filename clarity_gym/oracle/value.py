@@ -118,11 +118,11 @@ class ValueFunction:
         qt = qt.expand(batch).reshape(-1)
         g = self.grid
         order = self.info.get("interpolation", "linear")
-        cubic = order != "linear"  # cubic or quintic in x (limited), cubic in q
+        limited = order != "linear"  # cubic or quintic in x, clamped to the cell; cubic in q
         xp = g.project(xt)
         lin_idx, lin_w = g.stencil(xp, "linear")  # (P, 2^n)
-        idx, w = g.stencil(xp, order) if cubic else (lin_idx, lin_w)
-        if cubic:
+        idx, w = g.stencil(xp, order) if limited else (lin_idx, lin_w)
+        if limited:
             qi, qw, br = g.q_stencil_cubic(qt)
         else:
             q0, qa = g.q_stencil(qt)
@@ -142,7 +142,7 @@ class ValueFunction:
         def at(kk):
             off = kk[:, None] * g.n_states
             v = (w * in_q(off + idx)).sum(-1)
-            if cubic:
+            if limited:
                 corners = in_q(off + lin_idx)
                 v = torch.maximum(torch.minimum(v, corners.max(-1).values), corners.min(-1).values)
             return v
