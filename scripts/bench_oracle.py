@@ -38,6 +38,7 @@ import torch
 import clarity_gym  # noqa: F401
 from clarity_gym.envs.perceive import PerceiveConfig
 from clarity_gym.oracle import SolverSettings, solve
+from clarity_gym.oracle.grid import INTERPOLATIONS
 from clarity_gym.oracle.plan import play
 
 SAMPLES = {
@@ -53,7 +54,7 @@ BENCH = {"single_integrator": ((100, 100), 51, 0.05), "dubins": ((40, 40, 24), 2
 REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16, 1), "dubins": ((79, 79, 48), 21, None, 3, 8, 4)}
 #: ``--fine-reference`` (Dubins only): four times the benchmark's nodes in x and in heading, turns held 4 steps
 #: of 0.016 s, 16 clarity nodes (V is smooth in q: 21 -> 11 nodes moves V by <= 5e-4 on 40 x 40 x 24);
-#: V(0) only, not cached (~45 min and ~8 GB on the dev machine)
+#: V(0) only, not cached (61 min and ~8 GB on the dev machine)
 FINE_REFERENCE = {"dubins": ((159, 159, 96), 16, None, 3, 8, 4)}
 #: the Dubins benchmark's turn steps (``--turn-steps``)
 TURN_STEPS = 4
@@ -74,6 +75,26 @@ def run_case(vehicle, shape, nq, dt, controls_per_axis=3, rate_samples=8, progre
                               snapshot_dt=snapshot_dt, interpolation=interpolation)
     settings = cfg.oracle_settings(grid, settings)  # dt None: heading spacing / (turn steps * max turn rate)
     return solve(cfg.make_problem(controls_per_axis), grid, cfg.horizon, settings, cache=cache)
+
+
+def solve_reference(vehicle, spec, cache=False, snapshot_dt=0.5):
+    """A reference solve from its ``(state nodes, clarity nodes, dt, controls per axis, rate samples,
+    turn steps)`` (``REFERENCE``, ``FINE_REFERENCE``), with a progress bar."""
+    shape, nq, dt, cpa, rs, turns = spec
+    return run_case(vehicle, shape, nq, dt, controls_per_axis=cpa, rate_samples=rs, progress=True, turn_steps=turns,
+                    cache=cache, snapshot_dt=snapshot_dt)
+
+
+def compare(v, ref, x, q, label, key, v_ref=None) -> dict:
+    """Print V at the samples against the reference solve ``ref`` (``key`` names its values, e.g.
+    ``V_ref``; ``v_ref``: a coarser reference's values, also compared); returns ``{key: ..., "err_" ...}``."""
+    vr = ref.value(0.0, x, q)
+    err = np.abs(v - vr).max()
+    how = "from the cache" if ref.info.get("cached") else f"{ref.info['solve_time']:.0f} s"
+    print(f"  {label} {describe(ref)} ({how}): {key} {np.round(vr, 4)}")
+    print(f"  max |V - {key}| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
+          f"V - {key} = {np.round(v - vr, 4)}" + ("" if v_ref is None else f"; V_ref - {key} = {np.round(v_ref - vr, 4)}"))
+    return vr, err
 
 
 def describe(vf) -> str:
@@ -110,11 +131,11 @@ def main(argv=None):
     p.add_argument("--si-dt", type=float, default=None, help="single-integrator dt (default 0.05 s)")
     p.add_argument("--dubins-dt", type=float, default=None, help="Dubins dt (default: heading spacing / max turn rate)")
     p.add_argument("--turn-steps", type=int, default=TURN_STEPS, help=f"Dubins: steps a turn is held (default {TURN_STEPS})")
-    p.add_argument("--interpolation", default="cubic", choices=["cubic", "quintic", "linear"],
+    p.add_argument("--interpolation", default="cubic", choices=INTERPOLATIONS,
                    help="the timed solves' interpolation in x (the references stay cubic)")
     p.add_argument("--reference", action="store_true", help="also solve the finer references (minutes)")
     p.add_argument("--fine-reference", action="store_true",
-                   help="Dubins: also solve 159 x 159 x 96 x 16 (4x the benchmark in x and heading; ~45 min, ~8 GB)")
+                   help="Dubins: also solve 159 x 159 x 96 x 16 (4x the benchmark in x and heading; ~1 h, ~8 GB)")
     p.add_argument("--plans", type=int, default=0, metavar="K",
                    help="also plan from each sample with a beam of width K: certified lower bounds (minutes for K = 20000)")
     args = p.parse_args(argv)
@@ -139,28 +160,14 @@ def main(argv=None):
         v = vf.value(0.0, x, q)
         print(f"  V at samples: {np.round(v, 4)}")
         out[vehicle] = {"time": best, "V": v}
-        if args.reference:
-            r_shape, r_nq, r_dt, r_cpa, r_rs, r_turns = REFERENCE[vehicle]
-            ref = run_case(vehicle, r_shape, r_nq, r_dt, controls_per_axis=r_cpa, rate_samples=r_rs, progress=True,
-                           turn_steps=r_turns, cache=True)  # cached on disk: a rerun (e.g. for --plans) loads it
-            vr = ref.value(0.0, x, q)
-            err = np.abs(v - vr).max()
-            how = "from the cache" if ref.info.get("cached") else f"{ref.info['solve_time']:.0f} s"
-            print(f"  reference {describe(ref)} ({how}): V_ref {np.round(vr, 4)}")
-            print(f"  max |V - V_ref| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
-                  f"V - V_ref = {np.round(v - vr, 4)}")
+        if args.reference:  # cached on disk: a rerun (e.g. for --plans) loads it
+            ref = solve_reference(vehicle, REFERENCE[vehicle], cache=True)
+            vr, err = compare(v, ref, x, q, "reference", "V_ref")
             out[vehicle].update(V_ref=vr, err=err)
-        if args.fine_reference and vehicle in FINE_REFERENCE:
-            f_shape, f_nq, f_dt, f_cpa, f_rs, f_turns = FINE_REFERENCE[vehicle]
-            fine = run_case(vehicle, f_shape, f_nq, f_dt, controls_per_axis=f_cpa, rate_samples=f_rs, progress=True,
-                            turn_steps=f_turns, snapshot_dt=PerceiveConfig().horizon)
-            vf_ = fine.value(0.0, x, q)
-            err = np.abs(v - vf_).max()
-            print(f"  fine reference {describe(fine)} ({fine.info['solve_time']:.0f} s): V_fine {np.round(vf_, 4)}")
-            print(f"  max |V - V_fine| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
-                  f"V - V_fine = {np.round(v - vf_, 4)}"
-                  + (f"; V_ref - V_fine = {np.round(out[vehicle]['V_ref'] - vf_, 4)}" if args.reference else ""))
-            out[vehicle].update(V_fine=vf_, err_fine=err)
+        if args.fine_reference and vehicle in FINE_REFERENCE:  # V(0) only, not cached (GBs)
+            fine = solve_reference(vehicle, FINE_REFERENCE[vehicle], snapshot_dt=PerceiveConfig().horizon)
+            vr, err = compare(v, fine, x, q, "fine reference", "V_fine", out[vehicle].get("V_ref"))
+            out[vehicle].update(V_fine=vr, err_fine=err)
         if args.plans:
             scorer = ref if args.reference else vf
             t0 = time.perf_counter()
