@@ -18,7 +18,9 @@ interpolation, hold controls where the dynamics allow, 8 rate samples per step, 
 It reports the best of ``--repeats`` runs and the precompute share, for each ``--threads`` count, and V
 at six sample points. With ``--reference`` it solves each task on a much finer grid (see ``REFERENCE``)
 and prints max |V - V_ref| at the samples (target 2e-3); ``--fine-reference`` adds, for the Dubins boat, a
-solve with four times the benchmark's nodes in x and in heading (``FINE_REFERENCE``). With ``--plans K`` it also plans from each
+solve on a quarter of the issue's grid spacing (41 x 41 x 24, ``TARGET_GRID``) in x and in heading
+(``FINE_REFERENCE``), and measures against it the benchmark, a solve on the issue's grid, and that grid's
+floor: the fine solve's own values at the issue grid's nodes, interpolated at the samples. With ``--plans K`` it also plans from each
 sample a beam search of width K scored by the finest value at hand (``ValueFunction.plan``, env step
 0.05 s) and replays it with the sensor sampled 256 times per step: an actual path, so the clarity it
 reaches in continuous time is a certified lower bound on the true optimum, which no converged grid value
@@ -37,7 +39,7 @@ import torch
 
 import clarity_gym  # noqa: F401
 from clarity_gym.envs.perceive import PerceiveConfig
-from clarity_gym.oracle import SolverSettings, solve
+from clarity_gym.oracle import OracleGrid, SolverSettings, ValueFunction, solve
 from clarity_gym.oracle.grid import INTERPOLATIONS
 from clarity_gym.oracle.plan import play
 
@@ -52,10 +54,13 @@ BENCH = {"single_integrator": ((100, 100), 51, 0.05), "dubins": ((40, 40, 24), 2
 #: vehicle -> (state nodes, clarity nodes, dt, controls per axis, rate samples, turn steps) of the
 #: reference (Dubins: twice the nodes in x and in heading, turns held 4 steps of 0.033 s: ~4 min.)
 REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16, 1), "dubins": ((79, 79, 48), 21, None, 3, 8, 4)}
-#: ``--fine-reference`` (Dubins only): four times the benchmark's nodes in x and in heading, turns held 4 steps
-#: of 0.016 s, 16 clarity nodes (V is smooth in q: 21 -> 11 nodes moves V by <= 5e-4 on 40 x 40 x 24);
-#: V(0) only, not cached (61 min and ~8 GB on the dev machine)
-FINE_REFERENCE = {"dubins": ((159, 159, 96), 16, None, 3, 8, 4)}
+#: ``--fine-reference`` (Dubins only): a quarter of the issue's grid spacing (``TARGET_GRID``) in x and in
+#: heading, so every 4th node is one of its nodes; turns held 4 steps of 0.016 s, 16 clarity nodes (V is
+#: smooth in q: 21 -> 11 nodes moves V by <= 5e-4 on 40 x 40 x 24); V(0) only, not cached (~1 h, ~8 GB)
+FINE_REFERENCE = {"dubins": ((161, 161, 96), 16, None, 3, 8, 4)}
+#: the grid the issue's Dubins target names (``--fine-reference`` also solves it, and interpolates the fine
+#: reference's own values at its nodes: the error even exact node values would leave at the samples)
+TARGET_GRID = {"dubins": ((41, 41, 24), 21)}
 #: the Dubins benchmark's turn steps (``--turn-steps``)
 TURN_STEPS = 4
 TARGET_S = {"single_integrator": 15.0, "dubins": 20.0}
@@ -85,16 +90,39 @@ def solve_reference(vehicle, spec, cache=False, snapshot_dt=0.5):
                     cache=cache, snapshot_dt=snapshot_dt)
 
 
-def compare(v, ref, x, q, label, key, v_ref=None) -> dict:
+def compare(v, ref, x, q, label, key, v_ref=None):
     """Print V at the samples against the reference solve ``ref`` (``key`` names its values, e.g.
-    ``V_ref``; ``v_ref``: a coarser reference's values, also compared); returns ``{key: ..., "err_" ...}``."""
+    ``V_ref``; ``v_ref``: a coarser reference's values, also compared); returns ``(V_key, max error)``."""
     vr = ref.value(0.0, x, q)
-    err = np.abs(v - vr).max()
     how = "from the cache" if ref.info.get("cached") else f"{ref.info['solve_time']:.0f} s"
     print(f"  {label} {describe(ref)} ({how}): {key} {np.round(vr, 4)}")
-    print(f"  max |V - {key}| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
-          f"V - {key} = {np.round(v - vr, 4)}" + ("" if v_ref is None else f"; V_ref - {key} = {np.round(v_ref - vr, 4)}"))
+    err = error_line(v, vr, "V", key) if v_ref is None else error_line(v, vr, "V", key, f"; V_ref - {key} = {np.round(v_ref - vr, 4)}")
     return vr, err
+
+
+def error_line(v, vr, name, key, extra="") -> float:
+    """Print and return max |v - vr| against the accuracy target."""
+    err = float(np.abs(v - vr).max())
+    print(f"  max |{name} - {key}| = {err:.4f} ({'meets' if err <= TARGET_ERR else 'misses'} the {TARGET_ERR:g} target); "
+          f"{name} - {key} = {np.round(v - vr, 4)}{extra}")
+    return err
+
+
+def restrict(vf, state_shape, interpolation):
+    """``vf``'s values at t = 0 on the coarser grid ``state_shape`` whose nodes are among ``vf``'s (every
+    k-th node of each axis; ``ValueError`` if they are not), as a :class:`ValueFunction` that interpolates
+    them with ``interpolation``: what even exact node values on that grid give between its nodes."""
+    g = vf.grid
+    take = []
+    for a, (nf, nc) in enumerate(zip(g.state_shape, state_shape)):
+        fine, coarse = (nf, nc) if a in g.periodic else (nf - 1, nc - 1)  # intervals
+        if coarse < 1 or fine % coarse:
+            raise ValueError(f"grid {state_shape} is not nested in {g.state_shape} (axis {a})")
+        take.append(slice(None, None, fine // coarse))
+    grid = OracleGrid(state_shape, g.state_bounds, g.q_points, g.periodic)
+    values = torch.stack([vf.values[k].reshape(g.shape)[tuple(take)].reshape(grid.n_states, g.q_points) for k in (0, -1)])
+    return ValueFunction(vf.problem, grid, vf.horizon, vf.dt, vf.times_to_go[[0, -1]], values,
+                         torch.zeros(values.shape, dtype=torch.uint8), info={"interpolation": interpolation})
 
 
 def describe(vf) -> str:
@@ -135,7 +163,7 @@ def main(argv=None):
                    help="the timed solves' interpolation in x (the references stay cubic)")
     p.add_argument("--reference", action="store_true", help="also solve the finer references (minutes)")
     p.add_argument("--fine-reference", action="store_true",
-                   help="Dubins: also solve 159 x 159 x 96 x 16 (4x the benchmark in x and heading; ~1 h, ~8 GB)")
+                   help="Dubins: also solve 161 x 161 x 96 x 16 (4x the target grid 41 x 41 x 24 in x and heading; ~1 h, ~8 GB)")
     p.add_argument("--plans", type=int, default=0, metavar="K",
                    help="also plan from each sample with a beam of width K: certified lower bounds (minutes for K = 20000)")
     args = p.parse_args(argv)
@@ -168,6 +196,14 @@ def main(argv=None):
             fine = solve_reference(vehicle, FINE_REFERENCE[vehicle], snapshot_dt=PerceiveConfig().horizon)
             vr, err = compare(v, fine, x, q, "fine reference", "V_fine", out[vehicle].get("V_ref"))
             out[vehicle].update(V_fine=vr, err_fine=err)
+            tshape, tnq = TARGET_GRID[vehicle]
+            target = run_case(vehicle, tshape, tnq, dt, interpolation=args.interpolation, snapshot_dt=PerceiveConfig().horizon,
+                              turn_steps=args.turn_steps)
+            print(f"  target grid {describe(target)}: {target.info['solve_time']:.2f} s")
+            out[vehicle]["err_target"] = error_line(target.value(0.0, x, q), vr, "V_target", "V_fine")
+            for interp in sorted({"cubic", args.interpolation}):  # exact node values, interpolated
+                floor = restrict(fine, tshape, interp).value(0.0, x, q)
+                out[vehicle][f"err_floor_{interp}"] = error_line(floor, vr, f"V_fine at the target grid's nodes, {interp}", "V_fine")
         if args.plans:
             scorer = ref if args.reference else vf
             t0 = time.perf_counter()

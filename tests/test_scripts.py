@@ -48,6 +48,7 @@ def test_oracle_benchmark_on_small_grids(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(mod, "REFERENCE", {"single_integrator": ((16, 16), 6, 0.25, 3, 8, 1),
                                            "dubins": ((16, 16, 12), 6, None, 3, 8, 2)})
     monkeypatch.setattr(mod, "FINE_REFERENCE", {"dubins": ((16, 16, 24), 6, None, 3, 8, 2)})
+    monkeypatch.setattr(mod, "TARGET_GRID", {"dubins": ((6, 6, 12), 6)})  # every 3rd x node, 2nd heading
     monkeypatch.setattr(mod, "PLAN_RATE_SAMPLES", 4)
     monkeypatch.setattr(mod, "EXACT_RATE_SAMPLES", 8)
     out = mod.main(["--repeats", "1", "--reference", "--fine-reference", "--plans", "5", "--turn-steps", "2"])
@@ -56,6 +57,26 @@ def test_oracle_benchmark_on_small_grids(tmp_path, monkeypatch, capsys):
     assert "max |V - V_fine|" in text and "16x16x24" in text
     fine = out["dubins"]["V_fine"]
     assert fine.shape == (6,) and np.all((fine >= 0) & (fine <= 1)) and "V_fine" not in out["single_integrator"]
+    assert "target grid 6x6x12" in text and "V_fine at the target grid's nodes, cubic" in text
+    # the floor: exact fine values at the coarse nodes are closer to the fine solve than a coarse solve is
+    assert 0 < out["dubins"]["err_floor_cubic"] < out["dubins"]["err_target"]
     for r in out.values():
         assert r["time"] > 0 and r["V"].shape == (6,) and r["plans"].shape == (6,)
         assert np.all((r["plans"] >= 0) & (r["plans"] <= 1))
+
+
+def test_oracle_benchmark_restrict_takes_the_coarse_nodes(tmp_path, monkeypatch):
+    """bench_oracle.restrict keeps exactly the fine solve's values at the coarse grid's nodes (so its
+    floor is the coarse grid's own interpolation error) and refuses grids that do not nest."""
+    monkeypatch.setenv("CLARITY_GYM_CACHE", str(tmp_path))
+    mod = load("bench_oracle")
+    fine = mod.run_case("dubins", (16, 16, 24), 6, None, turn_steps=2, snapshot_dt=10.0)
+    coarse = mod.restrict(fine, (6, 6, 12), "cubic")
+    assert coarse.grid.state_shape == (6, 6, 12) and coarse.grid.periodic == (2,)
+    nodes = coarse.grid.nodes().numpy()
+    rng = np.random.default_rng(0)
+    q = rng.uniform(0, 1, len(nodes))
+    np.testing.assert_allclose(coarse.value(0.0, nodes, q), fine.value(0.0, nodes, q), atol=1e-6)
+    np.testing.assert_allclose(coarse.value(10.0, nodes, q), q, atol=1e-6)  # V(T) = q kept too
+    with pytest.raises(ValueError, match=r"\(7, 6, 12\) is not nested"):
+        mod.restrict(fine, (7, 6, 12), "cubic")
