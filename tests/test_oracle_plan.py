@@ -74,6 +74,21 @@ def test_turn_steps_value_bounds_and_widen_the_paths():
     assert vals[1] > vals[0] + 0.003  # measured 0.7383 -> 0.7437
 
 
+def test_turn_steps_exact_last_holds_do_not_depend_on_the_block_size(monkeypatch):
+    """The last holds (turns that reach the horizon, the first 3 steps here) are scored exactly in
+    blocks of nodes; blocks of 5 nodes give bit-identical values to one block of all 972."""
+    from clarity_gym.oracle import solver
+
+    cfg = PerceiveConfig(dynamics="dubins")
+    grid = cfg.oracle_grid((9, 9, 12), 6)
+    settings = turn_settings(grid, 3)
+    one = solve(cfg.make_problem(), grid, cfg.horizon, settings, cache=False).snapshot(0.0)
+    monkeypatch.setattr(solver, "_EXACT_BLOCK", 6 * 8 * 5)  # 5 nodes per block (6 clarity nodes, 8 rate samples)
+    blocked = solve(cfg.make_problem(), grid, cfg.horizon, settings, cache=False).snapshot(0.0)
+    np.testing.assert_array_equal(blocked, one)
+    assert 0.0 < one.min() and one.max() <= 1.0
+
+
 def test_turn_steps_bad_input_raises():
     with pytest.raises(ValueError, match="turn_steps"):
         SolverSettings(turn_steps=0)

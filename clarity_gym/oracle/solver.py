@@ -40,6 +40,8 @@ from .value import ValueFunction, _threads
 __all__ = ["SolverSettings", "solve", "solve_params"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: elements (nodes x clarity nodes x rate samples) per block of the exact last-hold values
+_EXACT_BLOCK = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -364,15 +366,18 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
     qn = torch.linspace(0.0, 1.0, n_q, dtype=torch.float64, device=device)
     X = grid.nodes(torch.float64, device)
     U = problem.controls_at(X)
+    exact_chunk = max(1, _EXACT_BLOCK // (n_q * settings.rate_samples))
 
     def exact(g, h):
         """``V(0, ., q+) = q+`` (eq. HJB_bc) after holding the group's controls for the ``h`` seconds to go:
         a path that ends at the horizon needs no interpolation."""
-        out = []
-        for k in g["which"]:
-            rates = problem.path_rates(X, U[k], h, settings.rate_samples, grid.project)
-            out.append(path_clarity(qn[None, :], rates[:, None, :], float(problem.Q), h))
-        return torch.stack(out).to(dtype)
+        out = torch.empty(len(g["which"]), n_x, n_q, dtype=dtype, device=device)
+        for i, k in enumerate(g["which"]):
+            for s in range(0, n_x, exact_chunk):  # in blocks of nodes: bounded float64 temporaries
+                rates = problem.path_rates(X[s:s + exact_chunk], U[k, s:s + exact_chunk], h, settings.rate_samples,
+                                           grid.project)
+                out[i, s:s + exact_chunk] = path_clarity(qn[None, :], rates[:, None, :], float(problem.Q), h)
+        return out
 
     t_pre = time.perf_counter() - t0
 
