@@ -187,7 +187,7 @@ class _GroupedClarityInterp:
         V = G @ MT
         if self.cubic:  # V is non-decreasing in q, so the bracket is [value at lo, value at hi]
             a, b = G.index_select(1, lo), G.index_select(1, hi)
-            V = torch.clamp(V, min=torch.minimum(a, b), max=b)
+            V.clamp_(min=torch.minimum(a, b, out=a), max=b)  # in place: fewer large temporaries
         return V
 
     def __call__(self, G):
@@ -385,10 +385,12 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
         """``V`` with, for the limiter, the min and max of each cell's corner values (per lower corner)."""
         if not limited:
             return V, None, None
-        lo = hi = V[corners[0]]
-        for c in corners[1:]:
-            vc = V[c]
-            lo, hi = torch.minimum(lo, vc), torch.maximum(hi, vc)
+        lo = V.index_select(0, corners[0])
+        hi, vc = lo.clone(), torch.empty_like(lo)
+        for c in corners[1:]:  # in place: on large grids fresh temporaries cost more in page faults than the math
+            torch.index_select(V, 0, c, out=vc)
+            torch.minimum(lo, vc, out=lo)
+            torch.maximum(hi, vc, out=hi)
         return V, lo, hi
 
     V0 = torch.linspace(0.0, 1.0, n_q, dtype=dtype, device=device).expand(n_x, n_q).contiguous()  # eq. HJB_bc
@@ -408,7 +410,11 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
             Vs, lo, hi = levels[src]
             G = g["A"] @ Vs  # V at every control's foot, for every clarity node: (n_g * n_x, n_q)
             if limited:
-                G = torch.clamp(G, min=lo.index_select(0, g["cells"]), max=hi.index_select(0, g["cells"]))
+                if "bounds" not in g:  # reused every step (on large grids fresh ones cost page faults)
+                    g["bounds"] = torch.empty((2, *G.shape), dtype=G.dtype, device=G.device)
+                b_lo, b_hi = g["bounds"]
+                G.clamp_(min=torch.index_select(lo, 0, g["cells"], out=b_lo),
+                         max=torch.index_select(hi, 0, g["cells"], out=b_hi))
             parts.append(g["interp"](G).view(g["n"], n_x, n_q))  # in q at the exact q+ (cubic: clamped)
         Vu = parts[0] if len(parts) == 1 else torch.cat(parts)
         keep = k % every == 0 or k == n_steps
@@ -420,7 +426,7 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
             V = Vu.amax(0)
         # never above sensing at the largest rate all the time (exact, eq. closed_form_clarity): the cubic
         # interpolation in q, though clamped to its bracket, can accumulate ~1e-5 over many steps
-        V = torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), tau).to(dtype)[None, :])
+        torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), tau).to(dtype)[None, :], out=V)
         if k < n_steps:  # the last level is no step's source
             levels[k] = level(V)
         levels.pop(k - keep_levels - 1, None)
