@@ -408,22 +408,24 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
                 parts.append(exact(g, tau))
                 continue
             Vs, lo, hi = levels[src]
-            G = g["A"] @ Vs  # V at every control's foot, for every clarity node: (n_g * n_x, n_q)
+            if "G" not in g:  # buffers reused every step (on large grids fresh ones cost page faults)
+                g["G"] = torch.empty((g["n"] * n_x, n_q), dtype=dtype, device=device)
+                g["bounds"] = torch.empty((2, g["n"] * n_x, n_q), dtype=dtype, device=device) if limited else None
+            G = torch.mm(g["A"], Vs, out=g["G"])  # V at every control's foot, every clarity node: (n_g * n_x, n_q)
             if limited:
-                if "bounds" not in g:  # reused every step (on large grids fresh ones cost page faults)
-                    g["bounds"] = torch.empty((2, *G.shape), dtype=G.dtype, device=G.device)
                 b_lo, b_hi = g["bounds"]
                 G.clamp_(min=torch.index_select(lo, 0, g["cells"], out=b_lo),
                          max=torch.index_select(hi, 0, g["cells"], out=b_hi))
             parts.append(g["interp"](G).view(g["n"], n_x, n_q))  # in q at the exact q+ (cubic: clamped)
-        Vu = parts[0] if len(parts) == 1 else torch.cat(parts)
         keep = k % every == 0 or k == n_steps
         if keep:  # the argmax only where a snapshot keeps it (max with indices is ~20x slower than amax)
-            V, arg = Vu.max(0)
+            V, arg = (parts[0] if len(parts) == 1 else torch.cat(parts)).max(0)
             if len(groups) > 1:
                 arg = order[arg]
-        else:
-            V = Vu.amax(0)
+        else:  # group by group: the same maximum without concatenating
+            V = parts[0].amax(0)
+            for part in parts[1:]:
+                torch.maximum(V, part.amax(0), out=V)
         # never above sensing at the largest rate all the time (exact, eq. closed_form_clarity): the cubic
         # interpolation in q, though clamped to its bracket, can accumulate ~1e-5 over many steps
         torch.minimum(V, clarity_step(qn, gamma_max, float(problem.Q), tau).to(dtype)[None, :], out=V)
