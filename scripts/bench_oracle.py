@@ -20,12 +20,13 @@ at six sample points. With ``--reference`` it solves each task on a much finer g
 and prints max |V - V_ref| at the samples (target 2e-3); ``--fine-reference`` adds, for the Dubins boat, a
 solve on a quarter of the issue's grid spacing (41 x 41 x 24, ``TARGET_GRID``) in x and in heading
 (``FINE_REFERENCE``), and measures against it the benchmark, a solve on the issue's grid, and that grid's
-floor: the fine solve's own values at the issue grid's nodes, interpolated at the samples. With ``--plans K`` it also plans from each
-sample a beam search of width K scored by the finest value at hand (``ValueFunction.plan``, env step
-0.05 s) and replays it with the sensor sampled 256 times per step: an actual path, so the clarity it
-reaches in continuous time is a certified lower bound on the true optimum, which no converged grid value
-may fall below. The reference solve is cached on disk (a rerun only plans; the timed solves never use the
-cache). The machine may be shared: the load average is printed.
+floor: the fine solve's own values at the issue grid's nodes, interpolated at the samples (each
+interpolation). With ``--plans K`` it also plans from each sample a beam search of width K scored by
+the finest value at hand (``ValueFunction.plan``, env step 0.05 s) and replays it with the sensor
+sampled 256 times per step: an actual path, so the clarity it reaches in continuous time is a certified
+lower bound on the true optimum, which no converged grid value may fall below. The reference solve is
+cached on disk (a rerun only plans; the timed solves never use the cache). The machine may be shared:
+the load average is printed.
 """
 
 from __future__ import annotations
@@ -201,7 +202,7 @@ def main(argv=None):
                               turn_steps=args.turn_steps)
             print(f"  target grid {describe(target)}: {target.info['solve_time']:.2f} s")
             out[vehicle]["err_target"] = error_line(target.value(0.0, x, q), vr, "V_target", "V_fine")
-            for interp in sorted({"cubic", args.interpolation}):  # exact node values, interpolated
+            for interp in INTERPOLATIONS:  # exact node values, interpolated (cheap: 6 queries each)
                 floor = restrict(fine, tshape, interp).value(0.0, x, q)
                 out[vehicle][f"err_floor_{interp}"] = error_line(floor, vr, f"V_fine at the target grid's nodes, {interp}", "V_fine")
         if args.plans:

@@ -60,6 +60,7 @@ def test_oracle_benchmark_on_small_grids(tmp_path, monkeypatch, capsys):
     assert "target grid 6x6x12" in text and "V_fine at the target grid's nodes, cubic" in text
     # the floor: exact fine values at the coarse nodes are closer to the fine solve than a coarse solve is
     assert 0 < out["dubins"]["err_floor_cubic"] < out["dubins"]["err_target"]
+    assert {"err_floor_linear", "err_floor_quintic"} <= set(out["dubins"])  # every interpolation's floor
     for r in out.values():
         assert r["time"] > 0 and r["V"].shape == (6,) and r["plans"].shape == (6,)
         assert np.all((r["plans"] >= 0) & (r["plans"] <= 1))
