@@ -57,7 +57,7 @@ BENCH = {"single_integrator": ((100, 100), 51, 0.05), "dubins": ((40, 40, 24), 2
 REFERENCE = {"single_integrator": ((199, 199), 51, 0.025, 5, 16, 1), "dubins": ((79, 79, 48), 21, None, 3, 8, 4)}
 #: ``--fine-reference`` (Dubins only): a quarter of the issue's grid spacing (``TARGET_GRID``) in x and in
 #: heading, so every 4th node is one of its nodes; turns held 4 steps of 0.016 s, 16 clarity nodes (V is
-#: smooth in q: 21 -> 11 nodes moves V by <= 5e-4 on 40 x 40 x 24); V(0) only, not cached (~1 h, ~8 GB)
+#: smooth in q: 21 -> 11 nodes moves V by <= 5e-4 on 40 x 40 x 24); V(0) only, not cached (78 min, up to 14 GB)
 FINE_REFERENCE = {"dubins": ((161, 161, 96), 16, None, 3, 8, 4)}
 #: the grid the issue's Dubins target names (``--fine-reference`` also solves it, and interpolates the fine
 #: reference's own values at its nodes: the error even exact node values would leave at the samples)
@@ -164,7 +164,7 @@ def main(argv=None):
                    help="the timed solves' interpolation in x (the references stay cubic)")
     p.add_argument("--reference", action="store_true", help="also solve the finer references (minutes)")
     p.add_argument("--fine-reference", action="store_true",
-                   help="Dubins: also solve 161 x 161 x 96 x 16 (4x the target grid 41 x 41 x 24 in x and heading; ~1 h, ~8 GB)")
+                   help="Dubins: also solve 161 x 161 x 96 x 16 (4x the target grid 41 x 41 x 24 in x and heading; 78 min, up to 14 GB)")
     p.add_argument("--plans", type=int, default=0, metavar="K",
                    help="also plan from each sample with a beam of width K: certified lower bounds (minutes for K = 20000)")
     args = p.parse_args(argv)
