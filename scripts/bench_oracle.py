@@ -97,8 +97,8 @@ def compare(v, ref, x, q, label, key, v_ref=None):
     vr = ref.value(0.0, x, q)
     how = "from the cache" if ref.info.get("cached") else f"{ref.info['solve_time']:.0f} s"
     print(f"  {label} {describe(ref)} ({how}): {key} {np.round(vr, 4)}")
-    err = error_line(v, vr, "V", key) if v_ref is None else error_line(v, vr, "V", key, f"; V_ref - {key} = {np.round(v_ref - vr, 4)}")
-    return vr, err
+    extra = "" if v_ref is None else f"; V_ref - {key} = {np.round(v_ref - vr, 4)}"
+    return vr, error_line(v, vr, "V", key, extra)
 
 
 def error_line(v, vr, name, key, extra="") -> float:

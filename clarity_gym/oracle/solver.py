@@ -363,6 +363,9 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
     n_u = len(order)
     corners = [c.to(device) for c in grid.cell_corners()] if limited else None
     n_x, n_q = grid.n_states, grid.q_points
+    for g in groups:  # buffers reused every step (on large grids fresh ones cost more in page faults than the math)
+        g["G"] = torch.empty((g["n"] * n_x, n_q), dtype=dtype, device=device)
+        g["bounds"] = torch.empty((2, g["n"] * n_x, n_q), dtype=dtype, device=device) if limited else None
     qn = torch.linspace(0.0, 1.0, n_q, dtype=torch.float64, device=device)
     X = grid.nodes(torch.float64, device)
     U = problem.controls_at(X)
@@ -408,9 +411,6 @@ def _solve(problem, grid, horizon, settings, steps, progress=None):
                 parts.append(exact(g, tau))
                 continue
             Vs, lo, hi = levels[src]
-            if "G" not in g:  # buffers reused every step (on large grids fresh ones cost page faults)
-                g["G"] = torch.empty((g["n"] * n_x, n_q), dtype=dtype, device=device)
-                g["bounds"] = torch.empty((2, g["n"] * n_x, n_q), dtype=dtype, device=device) if limited else None
             G = torch.mm(g["A"], Vs, out=g["G"])  # V at every control's foot, every clarity node: (n_g * n_x, n_q)
             if limited:
                 b_lo, b_hi = g["bounds"]
