@@ -87,3 +87,14 @@ def check_pair(key: str, value, *, low=None, high=None):
         if (low is not None and v < low) or (high is not None and v > high):
             raise ValueError(f"config key {key!r} must lie in [{low}, {high}], got {value!r}")
     return pair
+
+
+#: Disjoint ranges ``[lo, hi)`` of the episode seeds from which a split's random instances are drawn
+#: (:func:`split_seed`): a training run never meets a validation or test instance, whatever its seed.
+SPLITS = {"train": (0, 10**12), "val": (10**12, 10**12 + 10**9), "test": (10**12 + 10**9, 10**12 + 2 * 10**9)}
+
+
+def split_seed(rng, split: str, size: int = 1) -> np.ndarray:
+    """``size`` episode seeds drawn from ``rng``, uniform over ``split``'s range of :data:`SPLITS`."""
+    lo, hi = SPLITS[split]
+    return lo + rng.integers(0, hi - lo, size)

@@ -7,9 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 
-from ...config import check_choice, check_pair, set_number
+from ...config import SPLITS, check_choice, check_pair, set_number, split_seed
 from ...dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
 from ...sensing import ConstantNoise, RegionSensor
 
@@ -19,12 +18,6 @@ __all__ = ["RESET_KEYS", "SPACE_KEYS", "SPLITS", "PerceiveConfig", "split_seed"]
 SPACE_KEYS = frozenset({"bounds", "dynamics", "horizon"})
 #: Keys used only by ``reset`` (the start): they may differ between the envs of one batch.
 RESET_KEYS = frozenset({"start", "heading", "q0", "q0_range", "split"})
-#: Disjoint ranges ``[lo, hi)`` of the episode seeds from which a split's random starts are drawn
-#: (:func:`split_seed`): a training run never meets a validation or test start, whatever its seed.
-SPLITS = {"train": (0, 10**12), "val": (10**12, 10**12 + 10**9), "test": (10**12 + 10**9, 10**12 + 2 * 10**9)}
-
-
-
 @dataclass(frozen=True)
 class PerceiveConfig:
     """Every parameter of the perceivability task. Defaults: the paper's Fig. 3 (SPEC section 3)."""
@@ -109,12 +102,6 @@ class PerceiveConfig:
 
     def make_sensor(self) -> RegionSensor:
         return RegionSensor(self.region_low, self.region_high, gain=self.C, noise=ConstantNoise(self.R))
-
-
-def split_seed(rng, split: str, size: int = 1) -> np.ndarray:
-    """``size`` episode seeds drawn from ``rng``, uniform over ``split``'s range of :data:`SPLITS`."""
-    lo, hi = SPLITS[split]
-    return lo + rng.integers(0, hi - lo, size)
 
 
 def _pairs(key, value):
