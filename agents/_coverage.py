@@ -1,9 +1,11 @@
 """What a coverage baseline may know about its env besides the observation: the grid, the time step, the
-robot's speed limits and the sensor's peak information rate; plus the velocity -> action map."""
+robot's speed limits, the sensor's peak information rate and the decay ``Q`` of every cell; plus the
+velocity -> action map."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -38,7 +40,9 @@ class CoverageSetup:
     max_speed: float = 1.0
     max_turn_rate: float = 1.0
     gamma: float = 1.0  #: peak information rate C^2/R of the sensor (a cell right under the robot)
-    Q: float = 0.0
+    #: Decay of eq. clarity_dynamics: a number, a read-only ``(nx, ny)`` map, or the name of the config's
+    #: generator (``"hotspots"``), which draws a map per episode that only the observation's ``"decay"`` shows.
+    Q: Any = 0.0
 
     @classmethod
     def from_config(cls, config, where: str = "policy") -> "CoverageSetup":
@@ -59,8 +63,37 @@ class CoverageSetup:
             max_speed=float(config.max_speed),
             max_turn_rate=float(getattr(config, "max_turn_rate", 1.0)),
             gamma=gamma,
-            Q=float(getattr(config, "Q", 0.0)),
+            Q=_decay(getattr(config, "Q", 0.0), grid),
         )
+
+    @property
+    def decay_per_episode(self) -> bool:
+        """Whether ``Q`` is drawn per episode (a generator name), so that it must be read from the observation."""
+        return isinstance(self.Q, str)
+
+    def require_decay(self, observation_space, where: str = "policy") -> None:
+        """``ValueError`` naming ``where`` if ``Q`` is drawn per episode and ``observation_space`` lacks ``"decay"``."""
+        spaces = getattr(observation_space, "spaces", None) or {}
+        if self.decay_per_episode and "decay" not in spaces:
+            raise ValueError(f"{where} needs the decay map: config key Q={self.Q!r} draws one per episode, which only "
+                             f"the observation shows; make the env with obs_keys=('decay',)")
+
+    def decay(self, observation) -> float | np.ndarray:
+        """The decay ``Q(p)`` of every cell for a batch of observations.
+
+        ``observation["decay"]`` as float64 ``(B, nx * ny)`` when ``Q`` is drawn per episode; otherwise the
+        config's own value, exact (the observation's float32 copy of a fixed ``Q`` is that value rounded): the
+        number, or the map flattened to ``(1, nx * ny)`` (C order, as the observation's maps).
+        """
+        if isinstance(self.Q, np.ndarray):
+            return self.Q.reshape(1, -1)
+        if not self.decay_per_episode:
+            return self.Q
+        if "decay" not in observation:
+            raise ValueError(f"Q={self.Q!r} draws a decay map per episode: the observation needs 'decay' "
+                             f"(make the env with obs_keys=('decay',))")
+        d = np.asarray(observation["decay"], dtype=np.float64)
+        return d.reshape(len(np.asarray(observation["state"])), -1)
 
     def velocity_to_action(self, v: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Desired planar velocities ``(B, 2)`` (m/s) -> normalised env actions.
@@ -75,3 +108,16 @@ class CoverageSetup:
             err = np.where(np.hypot(v[:, 0], v[:, 1]) > 0, err, 0.0)
             return np.clip(err / (self.dt * self.max_turn_rate), -1.0, 1.0)[:, None]
         return v / self.max_speed
+
+
+def _decay(Q, grid: Grid):
+    """A config's ``Q`` as :class:`CoverageSetup` keeps it: float, read-only ``grid.shape`` float64 map, or name."""
+    if isinstance(Q, str):
+        return Q
+    if np.ndim(Q) == 0:
+        return float(Q)
+    Q = np.array(Q, dtype=np.float64)
+    if Q.shape != tuple(grid.shape):
+        raise ValueError(f"decay map Q must have shape grid_shape {tuple(grid.shape)}, got {Q.shape}")
+    Q.setflags(write=False)
+    return Q

@@ -14,7 +14,8 @@ dynamics, with the paper's clarity-based target density (Fig. 2, controllers B a
   target the robot can stay pinned at a wall where the normal component of ``grad f_k`` vanishes).
 * Target density: ``uniform`` (controller B) or ``clarity`` (controller C): ``mu(p)`` proportional to the
   time a cell under the sensor needs to rise from its clarity to its target,
-  :func:`clarity_gym.clarity.time_to_clarity` (the inverse of eq. closed_form_clarity).
+  :func:`clarity_gym.clarity.time_to_clarity` (the inverse of eq. closed_form_clarity), per cell with that
+  cell's decay ``Q(p)`` (a number, the config's map, or a per-episode map read from ``observation["decay"]``).
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ def clarity_time_density(q, q_target, gamma, Q, cap: float = 0.99):
 
     ``time_to_clarity(q, min(q_T, cap * q_inf), gamma, Q)`` with ``q_inf`` the steady-state clarity: cells
     already at or above target get 0; targets at or above what the sensor can reach are capped at
-    ``cap * q_inf``, so every weight is finite. Broadcasts over leading batch axes.
+    ``cap * q_inf``, so every weight is finite. ``Q`` is a number or a per-cell map broadcasting against
+    ``q`` (each cell inverts eq. closed_form_clarity with its own decay). Broadcasts over leading batch axes.
     """
     if not 0 < cap < 1:
         raise ValueError(f"cap must lie in (0, 1), got {cap!r}")
@@ -155,6 +157,8 @@ class ErgodicPolicy(Policy):
         twist = option_number(where, "twist", twist)
         self.setup = CoverageSetup.from_config(config, where)
         require_coverage_dict(observation_space, where)
+        if target == "clarity":  # the uniform target does not depend on the decay
+            self.setup.require_decay(observation_space, where)
         self.target, self.wall, self.cap = target, wall, float(cap)
         self.refresh = float(refresh) if refresh else None
         self.basis = CosineBasis(self.setup.grid, _modes(modes, where), s)
@@ -169,16 +173,29 @@ class ErgodicPolicy(Policy):
         self._u_rot_m = self.setup.max_speed * np.array([[c, sn], [-sn, c]])
 
     # -- target ---------------------------------------------------------------------------------
-    def target_density(self, q, q_target):
-        """The (unnormalised) target density on the cells for maps ``(B, nx, ny)``."""
+    def decay_maps(self, observation, rows):
+        """``observation["decay"]`` of batch ``rows`` as ``(len, nx, ny)`` when ``Q`` is drawn per episode, else
+        ``None`` (the config's number or map, which :meth:`target_density` reads itself)."""
+        if self.target == "uniform" or not self.setup.decay_per_episode:
+            return None
+        return self.setup.decay(observation)[rows].reshape(-1, *self.setup.grid.shape)
+
+    def target_density(self, q, q_target, Q=None):
+        """The (unnormalised) target density on the cells for maps ``(B, nx, ny)``; ``Q`` (``None``: the
+        config's) is the decay, a number or maps broadcasting against ``q``."""
         if self.target == "uniform":
             return np.ones(np.shape(q))
-        return clarity_time_density(q, q_target, self.setup.gamma, self.setup.Q, self.cap)
+        Q = self.setup.Q if Q is None else Q
+        if isinstance(Q, str):
+            raise ValueError(f"Q={Q!r} draws a decay map per episode: pass the maps (observation['decay']) as Q")
+        return clarity_time_density(q, q_target, self.setup.gamma, Q, self.cap)
 
-    def target_coefficients(self, q, q_target):
+    def target_coefficients(self, q, q_target, Q=None):
+        """Target coefficients ``mu_k`` for maps ``(B, nx, ny)``; ``Q`` as :meth:`target_density`."""
         if self.target == "uniform":
             return np.broadcast_to(self.basis.uniform_coefficients(), (len(q), *self.basis.modes)).copy()
-        return self.basis.coefficients(self.target_density(q, q_target))
+        density = self.target_density(q, q_target) if Q is None else self.target_density(q, q_target, Q)
+        return self.basis.coefficients(density)
 
     # -- contract -------------------------------------------------------------------------------
     def initial_state(self, batch_size: int):
@@ -204,7 +221,7 @@ class ErgodicPolicy(Policy):
         if np.any(new):
             q, qt = obs_maps(observation, self.setup.grid.shape)
             q, qt = q[new].astype(np.float64), qt[new].astype(np.float64)
-            st["mu"][new] = self.target_coefficients(q, qt)
+            st["mu"][new] = self.target_coefficients(q, qt, self.decay_maps(observation, new))
             st["C"][new] = 0.0
             st["t"][new] = 0.0
             st["since"][new] = 0.0

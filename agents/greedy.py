@@ -21,7 +21,10 @@ class GreedyPolicy(Policy):
     picked when there is none or the goal cell has reached its target clarity: the cell with the largest
     ``q_T - q`` (ties within ``tie_tol``: the one nearest the robot). The robot flies straight to the cell
     centre at full speed, slowing so as to land on it, and hovers there. Targets the sensor can never reach
-    (``q_T >= q_inf``) are capped at ``cap * q_inf`` so the robot does not hover forever.
+    (``q_T >= q_inf``) are capped at ``cap * q_inf`` so the robot does not hover forever, with ``q_inf(p) =
+    sqrt(gamma) / (sqrt(gamma) + sqrt(Q(p)))`` the steady state of eq. clarity_dynamics under the robot and
+    ``Q(p)`` the cell's decay (:meth:`CoverageSetup.decay`: the config's number or map, precomputed into
+    ``q_cap``; a map drawn per episode is read from ``observation["decay"]`` at every step).
 
     Options (spec ``"greedy:tie_tol=1e-6,cap=0.99"``): ``tie_tol``, ``cap``.
     """
@@ -32,22 +35,34 @@ class GreedyPolicy(Policy):
         super().__init__(observation_space, action_space, config)
         self.setup = CoverageSetup.from_config(config, "greedy")
         require_coverage_dict(observation_space, "greedy")
-        cap = option_number("greedy", "cap", cap, low=0, low_open=True, high=1)
+        self.setup.require_decay(observation_space, "greedy")
+        self.cap = float(option_number("greedy", "cap", cap, low=0, low_open=True, high=1))
         self.tie_tol = float(option_number("greedy", "tie_tol", tie_tol, low=0))
-        self.q_cap = float(cap * steady_state_clarity(self.setup.gamma, self.setup.Q))
+        #: ``cap * q_inf``: a float for a scalar ``Q``, ``(1, cells)`` for a fixed map, None when drawn per episode.
+        self.q_cap = None
+        if not self.setup.decay_per_episode:
+            q_cap = self.cap * steady_state_clarity(self.setup.gamma, self.setup.decay(None))
+            self.q_cap = float(q_cap) if np.ndim(q_cap) == 0 else np.asarray(q_cap, dtype=np.float64)
         self._centres = self.setup.grid.centers().reshape(-1, 2)
 
     def initial_state(self, batch_size: int):
         return {"goal": np.full(batch_size, -1, dtype=np.int64)}
 
-    def goal_clarity(self, q_target: np.ndarray) -> np.ndarray:
-        """The clarity each cell is driven to: ``min(q_T, cap * q_inf)``."""
-        return np.minimum(q_target, self.q_cap)
+    def caps(self, observation=None):
+        """``cap * q_inf(p)`` per cell (float, ``(1, cells)`` or ``(B, cells)``): :attr:`q_cap`, or from the
+        observation's decay map when ``Q`` is drawn per episode."""
+        if self.q_cap is not None:
+            return self.q_cap
+        return self.cap * steady_state_clarity(self.setup.gamma, self.setup.decay(observation))
+
+    def goal_clarity(self, q_target: np.ndarray, observation=None) -> np.ndarray:
+        """The clarity each cell is driven to: ``min(q_T, cap * q_inf)`` (``observation`` for a per-episode ``Q``)."""
+        return np.minimum(q_target, self.caps(observation))
 
     def act(self, observation, state, deterministic: bool = True):
         B = len(observation["state"])
         q = np.asarray(observation["clarity"], dtype=np.float64).reshape(B, -1)
-        goal_q = self.goal_clarity(np.asarray(observation["target"], dtype=np.float64).reshape(B, -1))
+        goal_q = self.goal_clarity(np.asarray(observation["target"], dtype=np.float64).reshape(B, -1), observation)
         pos = np.asarray(observation["state"], dtype=np.float64)[:, :2]
         goal = state["goal"].copy()
         rows = np.arange(B)

@@ -6,9 +6,10 @@ refused unless trusted: ``ppo:PATH,trust=1``.
 
 A model saved by :func:`clarity_gym.training.train` records the env id and config overrides it was
 trained on; the policy checks that the evaluation env is the same task (every config field equal except
-``obs_type``) and raises ``ValueError`` naming the differing fields otherwise. A coverage model trained on
-``obs_type="ego"`` also runs in an env observing ``"dict"`` (the baselines' observation): the ego
-observation is computed from the dict one (:func:`clarity_gym.envs.coverage.ego_from_dict`).
+those of :data:`OBS_FIELDS`: ``obs_type``, ``ego_pool``, ``obs_keys``, ``split``) and raises ``ValueError``
+naming the differing fields otherwise. A coverage model trained on ``obs_type="ego"`` also runs in an env
+observing ``"dict"`` (the baselines' observation): the ego observation is computed from the dict one
+(:func:`clarity_gym.envs.coverage.ego_from_dict`).
 Actions are SB3's deterministic ``predict``.
 """
 
@@ -25,13 +26,16 @@ from .options import parse_options
 __all__ = ["SB3Policy", "make_ppo", "make_sac", "config_differences"]
 
 
-#: Config fields that only shape the observation: a model may run in an env that differs in them (the
-#: coverage ``dict`` observation is converted to the model's ``ego`` one).
-OBS_FIELDS = ("obs_type", "ego_pool")
+#: Config fields a model may differ in from its evaluation env: those that only shape the observation
+#: (``obs_type``, ``ego_pool``, ``obs_keys``: the coverage ``dict`` observation is converted to the model's
+#: ``ego`` one, and the spaces are compared on their own) and the data ``split`` (a model trained on the
+#: training split runs on the test split of the same task).
+OBS_FIELDS = ("obs_type", "ego_pool", "obs_keys", "split")
 
 
 def config_differences(a, b, ignore=OBS_FIELDS) -> list[str]:
-    """Names of the dataclass fields in which configs ``a`` and ``b`` differ (arrays compared by value)."""
+    """Names of the dataclass fields in which configs ``a`` and ``b`` differ (arrays compared by value),
+    leaving out the fields in ``ignore`` (:data:`OBS_FIELDS`)."""
     out = []
     for f in dataclasses.fields(a):
         if f.name in ignore:

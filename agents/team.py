@@ -14,6 +14,10 @@
 
 With ``sharing="range"`` each robot plans on the map it holds (greedy and Lloyd; the ergodic target
 comes from the robots' cell-wise maximum map); the assignment itself is centralised.
+
+Goal clarities are capped at ``cap * q_inf(p)``, ``q_inf = sqrt(gamma_i) / (sqrt(gamma_i) + sqrt(Q(p)))``
+(the steady state of eq. clarity_dynamics) with robot ``i``'s peak rate ``gamma_i`` and the cell's decay
+``Q(p)``: the config's number or map, or, drawn per episode, ``observation["decay"]``.
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ class TeamPolicy(Policy):
     joint ``dict`` observation split robot by robot, and velocities -> joint actions."""
 
     where = "team policy"
+    #: Whether the policy reads the decay ``Q`` (then a per-episode ``Q`` needs ``"decay"`` in the observation).
+    needs_decay = True
 
     def __init__(self, observation_space, action_space, config=None):
         super().__init__(observation_space, action_space, config)
@@ -52,6 +58,8 @@ class TeamPolicy(Policy):
         require_coverage_dict(observation_space, self.where)
         self.n_robots = N = config.n_robots
         self.setups = [CoverageSetup.from_config(config.robot_config(i), self.where) for i in range(N)]
+        if self.needs_decay:
+            self.setups[0].require_decay(observation_space, self.where)
         self.grid = self.setups[0].grid
         self.cells = self.grid.shape[0] * self.grid.shape[1]
         self.state_dim = observation_space["state"].shape[0] // N
@@ -68,6 +76,26 @@ class TeamPolicy(Policy):
         q = np.broadcast_to(q, (B, self.n_robots, self.cells))
         qt = np.asarray(observation["target"], dtype=np.float64).reshape(B, self.cells)
         return x, q, qt
+
+    def init_caps(self, cap: float) -> None:
+        """Precompute ``q_cap = cap * q_inf`` per robot: ``(N,)`` for a scalar ``Q``, ``(N, cells)`` for a map;
+        ``None`` when ``Q`` is drawn per episode (:meth:`caps` then reads the observation)."""
+        self.cap = float(cap)
+        setup = self.setups[0]
+        if setup.decay_per_episode:
+            self.q_cap = None
+        elif isinstance(setup.Q, np.ndarray):
+            self.q_cap = np.stack([self.cap * steady_state_clarity(s.gamma, s.decay(None)[0]) for s in self.setups])
+        else:
+            self.q_cap = np.array([cap * steady_state_clarity(s.gamma, s.Q) for s in self.setups])
+
+    def caps(self, observation):
+        """``cap * q_inf`` of every robot and cell, broadcasting against ``(B, N, cells)``."""
+        if self.q_cap is None:
+            gamma = np.array([s.gamma for s in self.setups])
+            Q = self.setups[0].decay(observation)  # (B, cells)
+            return self.cap * steady_state_clarity(gamma[None, :, None], Q[:, None, :])
+        return self.q_cap[None, :, None] if self.q_cap.ndim == 1 else self.q_cap[None]
 
     def actions(self, v, x):
         """Planar velocities ``(B, N, 2)`` (m/s) -> joint actions ``(B, N, m)``, robot by robot."""
@@ -99,6 +127,7 @@ class TeamErgodicPolicy(TeamPolicy):
 
     def __init__(self, observation_space, action_space, config=None, target: str = "clarity", **options):
         self.where = f"team-ergodic-{target}"
+        self.needs_decay = target == "clarity"
         super().__init__(observation_space, action_space, config)
         self.robots = [ErgodicPolicy(observation_space, action_space, config.robot_config(i), target=target, **options)
                        for i in range(self.n_robots)]
@@ -117,7 +146,8 @@ class TeamErgodicPolicy(TeamPolicy):
         if np.any(new):
             grid = self.grid.shape
             team_map = q[new].max(1).reshape(-1, *grid)
-            st["mu"][new] = self.robots[0].target_coefficients(team_map, qt[new].reshape(-1, *grid))
+            Q = self.robots[0].decay_maps(observation, new)
+            st["mu"][new] = self.robots[0].target_coefficients(team_map, qt[new].reshape(-1, *grid), Q)
             st["C"][new] = 0.0
             st["t"][new] = 0.0
             st["since"][new] = 0.0
@@ -180,7 +210,7 @@ class TeamGreedyPolicy(TeamPolicy):
         cap = option_number(self.where, "cap", cap, low=0, low_open=True, high=1)
         radii = np.array(config.robot_values("footprint_radius"), dtype=np.float64)
         self.spacing = float(spacing) * float(radii.max())
-        self.q_cap = np.array([cap * steady_state_clarity(s.gamma, s.Q) for s in self.setups])
+        self.init_caps(cap)
 
     def initial_state(self, batch_size: int):
         return {"goal": np.full((batch_size, self.n_robots), -1, dtype=np.int64)}
@@ -190,7 +220,7 @@ class TeamGreedyPolicy(TeamPolicy):
 
         x, q, qt = self.split(observation)
         B, N = x.shape[:2]
-        goal_q = np.minimum(qt[:, None, :], self.q_cap[None, :, None])  # (B, N, cells)
+        goal_q = np.minimum(qt[:, None, :], self.caps(observation))  # (B, N, cells)
         deficit = goal_q - q
         goal = state["goal"].copy()
         safe = np.maximum(goal, 0)
@@ -259,7 +289,7 @@ class TeamLloydPolicy(TeamPolicy):
     def __init__(self, observation_space, action_space, config=None, cap: float = 0.99):
         super().__init__(observation_space, action_space, config)
         cap = option_number(self.where, "cap", cap, low=0, low_open=True, high=1)
-        self.q_cap = np.array([cap * steady_state_clarity(s.gamma, s.Q) for s in self.setups])
+        self.init_caps(cap)
         self.radius = np.array(config.robot_values("footprint_radius"), dtype=np.float64)
 
     def initial_state(self, batch_size: int):
@@ -268,7 +298,7 @@ class TeamLloydPolicy(TeamPolicy):
     def act(self, observation, state, deterministic: bool = True):
         x, q, qt = self.split(observation)
         B, N = x.shape[:2]
-        phi = np.maximum(np.minimum(qt[:, None, :], self.q_cap[None, :, None]) - q, 0.0)  # (B, N, cells)
+        phi = np.maximum(np.minimum(qt[:, None, :], self.caps(observation)) - q, 0.0)  # (B, N, cells)
         d2 = ((self._centres[None, None] - x[:, :, None, :2]) ** 2).sum(-1)  # (B, N, cells)
         mine = d2.argmin(1)[:, None, :] == np.arange(N)[None, :, None]  # the Voronoi cells
         w = phi * mine
