@@ -31,6 +31,16 @@ _DECAY_BENCHMARK = dict(
     grid_shape=(32, 32), R=0.05, Q=0.15, target="random", start="random", horizon=10.0, terminate_at_target=False
 )
 
+#: The field benchmark (docs/fields.md): the decaying benchmark's grid and sensor over a spatiotemporal-GP
+#: truth whose speed follows a random decay map (fast-changing hot spots on a slow background, Q 0.02 to
+#: about 1.5), a uniform target 0.8, 20 s per episode on the training split; the dict observation carries
+#: the filter's estimate and the decay map. Scored by the estimate's RMSE and the mean clarity deficit.
+_FIELD_BENCHMARK = dict(
+    grid_shape=(32, 32), R=0.05, Q="hotspots", Q_kwargs={"base": 0.02, "peak": (0.5, 1.5)}, field="stgp",
+    field_kwargs={"length_scale": 0.15}, target="uniform", target_kwargs={"level": 0.8}, start="random",
+    horizon=20.0, terminate_at_target=False, split="train", obs_keys=("estimate", "decay"),
+)
+
 #: Every env id this package registers, with the keyword arguments of ``gymnasium.register``.
 ENV_SPECS = {
     "ClarityCoverage-v0": dict(
@@ -41,6 +51,11 @@ ENV_SPECS = {
         entry_point="clarity_gym.envs.coverage.env:ClarityCoverageEnv",
         vector_entry_point="clarity_gym.envs.coverage.env:ClarityCoverageVectorEnv",
         kwargs=dict(_DECAY_BENCHMARK),
+    ),
+    "ClarityFieldDecay-v0": dict(
+        entry_point="clarity_gym.envs.coverage.env:ClarityCoverageEnv",
+        vector_entry_point="clarity_gym.envs.coverage.env:ClarityCoverageVectorEnv",
+        kwargs=dict(_FIELD_BENCHMARK),
     ),
     # Robot teams on one clarity map (docs/teams.md): the Fig. 2 map with 4 robots spread along y = 0.2, and
     # the decaying benchmark above with 4 robots at random starts.

@@ -144,7 +144,7 @@ def _grid_bounds(bounds) -> tuple[tuple[float, float], tuple[float, float]]:
     return tuple((float(lo), float(hi)) for lo, hi in pairs)
 
 
-def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
+def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, return_rates: bool = False):
     """Advance every cell's clarity by ``dt`` with the robot at state ``x`` (held over the step).
 
     ``q``: ``(B, nx, ny)``; ``Q``: scalar or ``(B, nx, ny)``; ``x``: ``(B, n)``; ``position``: the
@@ -154,6 +154,9 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
     window around each robot is evaluated, so the cost is that of the decay plus a footprint.
     Returns a new array of ``q``'s dtype (the step is evaluated in the rates' precision, float64 for the
     built-in sensors, and rounded to it); ``q`` is not modified.
+
+    ``return_rates``: return ``(q, window, gamma)``, the evaluated index window (an index into ``q``) and
+    the information rates there (cells of the window with ``gamma = 0`` took the decay).
     """
     xp = namespace(q, x)
     pos = x[:, :2] if position is None else position
@@ -165,7 +168,8 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
         c = grid._centers if xp is np else grid._centers_on(q.device)
         gamma = sensor.information_rate(x[:, None, None, :], c[None])
         seen = gamma > 0
-        return xp.where(seen, astype_like(clarity_step(q, gamma, Q, dt), q), out)
+        out = xp.where(seen, astype_like(clarity_step(q, gamma, Q, dt), q), out)
+        return (out, (slice(None),) * 3, xp.broadcast_to(gamma, q.shape)) if return_rates else out
     (x_lo, _), (y_lo, _) = grid.bounds
     dx, dy = grid.cell_size
     r = sensor.reach
@@ -181,7 +185,7 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None):
     gamma = sensor.information_rate(x[:, None, None, :], pts)  # (B, wx, wy)
     step = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt)
     out[win] = step if xp is np else step.to(out.dtype)  # numpy casts on assignment; torch's index_put does not
-    return out
+    return (out, win, gamma) if return_rates else out
 
 
 def sensor_windows(grid: Grid, reach: float, pos):

@@ -35,25 +35,33 @@ __all__ = ["BatchState", "Masked", "ModelEnv", "ModelVectorEnv", "reset_each", "
 
 
 class BatchState:
-    """Mixin for a task's state dataclass: every field is an array with a leading batch axis."""
+    """Mixin for a task's state dataclass: every field is an array with a leading batch axis, or ``None``
+    (an optional part the task does not use, e.g. the coverage field without a truth)."""
 
     def index(self, i):
         """Rows ``i`` (an int, slice or index array) of every field."""
-        return type(self)(*(getattr(self, f.name)[i] for f in dataclasses.fields(self)))
+        return type(self)(*(None if (v := getattr(self, f.name)) is None else v[i] for f in dataclasses.fields(self)))
 
     def assign(self, rows, other: BatchState, src=slice(None)):
         """Write rows ``src`` of ``other`` into rows ``rows`` of this state, in place."""
         for f in dataclasses.fields(self):
-            getattr(self, f.name)[rows] = getattr(other, f.name)[src]
+            v = getattr(self, f.name)
+            if v is not None:
+                v[rows] = getattr(other, f.name)[src]
 
     @classmethod
     def concat(cls, parts, backend: Backend):
         if len(parts) == 1:
             return parts[0]
-        return cls(*(backend.cat([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)))
+        return cls(
+            *(
+                None if getattr(parts[0], f.name) is None else backend.cat([getattr(p, f.name) for p in parts])
+                for f in dataclasses.fields(cls)
+            )
+        )
 
     def to_numpy(self):
-        return type(self)(*(to_numpy(getattr(self, f.name)) for f in dataclasses.fields(self)))
+        return type(self)(*(None if (v := getattr(self, f.name)) is None else to_numpy(v) for f in dataclasses.fields(self)))
 
 
 def reset_each(reset, rngs, configs, backend: Backend | None = None):

@@ -18,41 +18,41 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._backend import coerce
+from .._backend import float_limits, namespace
 
-__all__ = ["split_parameters", "kalman_gain", "filter_variance_step"]
+__all__ = ["split_parameters", "kalman_gain", "filter_variance_step", "measure", "estimate_step"]
 
-_SMALL = 1e-4  # below this x the two-term series of tanh(x/2)/(x/2) and sinh(x)/x are exact in float64
+_TINY = 1e-150  # tanh(x/2)/(x/2) and sinh(x)/x are exactly 1 in float64 below this x
+_SINH_MAX = 700.0  # sinh overflows float64 beyond 710
+_FMAX = float(np.finfo(np.float64).max)
+_GMIN = 1e-300  # the information of an unmeasured cell in measure(): a finite noise scale
 
 
 def split_parameters(gamma, Q, dt):
     """``(a, g)``: half-step process variance and mid-step measurement information of the discrete
     filter whose variance step equals :func:`~clarity_gym.clarity.clarity_step` (see the module).
 
-    Broadcasts ``gamma >= 0`` (``inf``: an exact measurement, ``g = inf``), ``Q >= 0`` and ``dt >= 0``.
+    Broadcasts ``gamma >= 0`` (an infinite rate acts as the largest finite one: ``a = 0``, ``g`` huge or
+    ``inf``, an exact measurement), ``Q >= 0`` and ``dt >= 0``; numpy arrays or torch tensors.
     """
-    xp, gamma, Q, dt = coerce(gamma, Q, dt)
-    with np.errstate(over="ignore", invalid="ignore"):
-        x = xp.sqrt(gamma * Q) * dt
-        small = x < _SMALL
-        xs = xp.where(small, xp.ones_like(x), x)
-        th = xp.where(small, 1.0 - x * x / 12.0, xp.tanh(xs / 2.0) / (xs / 2.0))  # tanh(x/2) / (x/2)
-        sh = xp.where(small, 1.0 + x * x / 6.0, xp.sinh(xs) / xs)  # sinh(x) / x
-        a = Q * dt / 2.0 * th
-        g = gamma * dt * sh
-        inf = xp.isinf(gamma)
-        if bool(inf.any()):
-            g = xp.where(inf, xp.full_like(g, np.inf), g)
-            a = xp.where(inf & (Q > 0), xp.zeros_like(a), a)  # sqrt(Q / gamma) -> 0
-    return a, g
+    xp = namespace(gamma, Q)
+    if xp is np:
+        gamma = np.minimum(gamma, _FMAX)
+        x = np.sqrt(gamma * Q) * dt
+        x = np.maximum(x, _TINY)
+        h = 0.5 * x
+        return (0.5 * dt) * Q * (np.tanh(h) / h), (gamma * dt) * (np.sinh(np.minimum(x, _SINH_MAX)) / x)
+    gamma = gamma.clamp(max=float_limits(gamma)[0])
+    x = (xp.sqrt(gamma * Q) * dt).clamp(min=_TINY)
+    h = 0.5 * x
+    return (0.5 * dt) * Q * (xp.tanh(h) / h), (gamma * dt) * (xp.sinh(x.clamp(max=_SINH_MAX)) / x)
 
 
 def kalman_gain(P_prior, g):
-    """Gain ``K = g P / (1 + g P)`` of a measurement with information ``g`` of a prior variance ``P``
-    (``1`` for ``P = inf`` or ``g = inf``, ``0`` for ``g P = 0``)."""
-    xp, P_prior, g = coerce(P_prior, g)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return 1.0 / (1.0 + 1.0 / (g * P_prior))
+    """Gain ``K = g P / (1 + g P)`` of a measurement with information ``g`` of a finite prior variance
+    ``P`` (``0`` for ``g = 0``)."""
+    gP = g * P_prior
+    return gP / (1.0 + gP)
 
 
 def filter_variance_step(P, gamma, Q, dt):
@@ -61,3 +61,19 @@ def filter_variance_step(P, gamma, Q, dt):
     a, g = split_parameters(gamma, Q, dt)
     Pm = P + a
     return Pm * (1.0 - kalman_gain(Pm, g)) + a
+
+
+def measure(m_mid, g, noise, mid_var=0.0):
+    """Mid-step measurements ``z = m_mid + sqrt(mid_var + 1/g) noise`` (standard ``noise``); ``mid_var``
+    is any variance of ``m_mid`` left to draw (a Brownian bridge's). Cells with ``g = 0`` are not
+    measured: their ``z`` is finite but meaningless, and their gain is 0."""
+    xp = namespace(m_mid, g, noise)
+    g = np.maximum(g, _GMIN) if xp is np else g.clamp(min=_GMIN)
+    return m_mid + xp.sqrt(mid_var + 1.0 / g) * noise
+
+
+def estimate_step(mu, P, z, a, g):
+    """The per-cell filter's mean after one step: ``mu + K (z - mu)``, ``K = kalman_gain(P + a, g)``
+    (``P`` the variance at the step's start, ``a, g`` from :func:`split_parameters`); cells with
+    ``g = 0`` keep their mean."""
+    return mu + kalman_gain(P + a, g) * (z - mu)

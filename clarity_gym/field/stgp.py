@@ -167,8 +167,8 @@ class MaternSampler:
         b = z.shape[0]
         if self.method == "identity":
             return (self._data * z).reshape(b, nx, ny)
-        if self.method == "dense":
-            return (z @ self._data).reshape(b, nx, ny)
+        if self.method == "dense":  # row by row, so that a row's sample does not depend on the batch
+            return np.concatenate([z[i : i + 1] @ self._data for i in range(b)] or [np.empty((0, nx * ny))]).reshape(b, nx, ny)
         if b == 0:
             return np.empty((0, nx, ny))
         mx, my, root = self._data
@@ -249,14 +249,19 @@ class STGPTruth:
         """``m_0``, shape ``(B, nx, ny)``, from normals ``z`` of shape ``(B, n_normals)``."""
         return self.sampler.transform(z)
 
-    def advance(self, m, z) -> np.ndarray:
+    def advance(self, m, z, dt_over_tau=None, scale=1.0) -> np.ndarray:
         """``m_{k+1}`` (a new array) from ``m_k`` of shape ``(B, nx, ny)`` and normals ``z`` of shape
-        ``(B, n_normals)``; ``m`` is left untouched."""
+        ``(B, n_normals)``; ``m`` is left untouched. ``dt_over_tau`` (optional, ``>= 0``, broadcasting to
+        ``m``) replaces the time scale's ``dt / tau``, e.g. for per-episode time-scale maps; ``scale``
+        (broadcasting to ``m``) multiplies the innovation: the standard deviation of a field whose
+        sampler has unit variance."""
         m = np.asarray(m, dtype=np.float64)
         z = _normals(z, self.n_normals)
         want = (z.shape[0], *self.grid.shape)
         if m.shape != want:
             raise ValueError(f"m must have shape {want} (B from z), got {m.shape}")
+        if dt_over_tau is not None:
+            return np.exp(-dt_over_tau) * m + (np.sqrt(-np.expm1(-2.0 * dt_over_tau)) * scale) * self.sampler.transform(z)
         if self.static:
             return m.copy()
-        return self.rho * m + self._innovation * self.sampler.transform(z)
+        return self.rho * m + (self._innovation * scale) * self.sampler.transform(z)

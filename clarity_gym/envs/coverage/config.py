@@ -2,25 +2,30 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ...config import check_choice, check_number, check_pair, set_number
+from ...config import SPLITS, check_choice, check_number, check_pair, set_number
 from ...dynamics import DubinsBoat, SingleIntegrator
 from ...grid import Grid
 from ...sensing import ConstantNoise, DiskFootprint, GaussianFootprint
-from .generator import TARGETS, make_target
-from .observations import OBS_TYPES
+from .generator import DECAYS, TARGETS, make_decay, make_target
+from .observations import OBS_KEYS, OBS_TYPES
 
 __all__ = ["RESET_KEYS", "SPACE_KEYS", "CoverageConfig"]
 
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
-SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type", "ego_pool"})
+SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type", "ego_pool", "obs_keys"})
 #: Keys used only by ``reset`` (the initial state and the target map): they may differ between the envs
 #: of one batch (:meth:`CoverageModel.reset_many`); every other key is shared by the batch.
-RESET_KEYS = frozenset({"start", "heading", "target", "target_kwargs", "q0"})
+RESET_KEYS = frozenset({"start", "heading", "target", "target_kwargs", "q0", "split"})
+#: Field models of the true quantity (config key ``field``), see :mod:`clarity_gym.envs.coverage.field`.
+FIELDS = ("brownian", "stgp", "data")
+#: The most cells a correlated (``correlation="gp"``) filter keeps a dense joint covariance over.
+MAX_CORRELATED_CELLS = 64 * 64
 
 
 @dataclass(frozen=True)
@@ -36,18 +41,36 @@ class CoverageConfig:
     footprint_radius: float = 0.1  #: m
     C: float = 1.0
     R: float = 0.5
-    Q: float = 0.001
-    q0: float = 0.1  #: prior clarity of every cell
+    #: Decay of every cell (eq. clarity_dynamics): a number, an ``(nx, ny)`` map, or a name in
+    #: ``generator.DECAYS`` (``"hotspots"``), drawn per episode with ``Q_kwargs``.
+    Q: Any = 0.001
+    Q_kwargs: dict = dataclasses.field(default_factory=dict)
+    q0: float = 0.1  #: prior clarity of every cell (prior variance of the field ``1 / q0 - 1``)
+    #: The true quantity the robot measures: None (clarity only), ``"brownian"`` (per-cell
+    #: ``dm/dt = w``, ``w ~ N(0, Q(p))``, the paper's model), ``"stgp"`` (spatiotemporal GP) or ``"data"``
+    #: (a user's array or file); options in ``field_kwargs`` (see :mod:`clarity_gym.envs.coverage.field`).
+    field: str | None = None
+    field_kwargs: dict = dataclasses.field(default_factory=dict)
+    #: None (independent cells) or ``"gp"``: the filter keeps the joint covariance over the cells, with
+    #: Matérn correlation of ``length_scale`` (m) and smoothness ``nu``; needs a ``field``.
+    correlation: str | None = None
+    length_scale: float = 0.0
+    nu: float = 1.5
+    #: None, or ``"train" | "val" | "test"``: every random draw of a reset (start, target, decay map, truth)
+    #: comes from a generator seeded with an episode seed in the split's range of ``SPLITS``.
+    split: str | None = None
     start: Any = (0.2, 0.2)  #: (x1, x2) or "random" (uniform over the domain)
     heading: float = 0.0  #: initial heading, Dubins only
     target: Any = "strips"  #: a name in generator.TARGETS or an (nx, ny) array
-    target_kwargs: dict = field(default_factory=dict)  #: passed to the target generator
+    target_kwargs: dict = dataclasses.field(default_factory=dict)  #: passed to the target generator
     horizon: float = 50.0  #: s
     dt: float = 0.1  #: s
     obs_type: str = "dict"
     #: ``obs_type="ego"``: blocks of the pooled global maps, at most ``grid_shape``; ``None``: 16 x 16, or
     #: fewer on an axis with fewer cells.
     ego_pool: tuple[int, int] | None = None
+    #: Extra observation maps: ``"estimate"`` (the filter's mean, needs a ``field``), ``"decay"`` (``Q``).
+    obs_keys: tuple = ()
     terminate_at_target: bool = True
     trail_length: int = 500  #: rendered trail, in steps
     render_size: int = 400  #: rgb_array frames are (render_size, render_size, 3)
@@ -75,7 +98,7 @@ class CoverageConfig:
         set_number(self, "footprint_radius", low=0, low_open=True)
         set_number(self, "C", low=0)
         set_number(self, "R", low=0, low_open=True)
-        set_number(self, "Q", low=0)
+        self._check_decay(g)
         set_number(self, "q0", low=0, high=1)
         set_number(self, "heading")
         set_number(self, "horizon", low=0, low_open=True)
@@ -97,8 +120,68 @@ class CoverageConfig:
             make_target(self.target, g, np.random.default_rng(0), **self.target_kwargs)
         except TypeError as e:
             raise ValueError(f"config key 'target_kwargs' does not fit target {self.target!r}: {e}") from None
+        self._check_field(g)
         if not isinstance(self.terminate_at_target, bool):
             raise ValueError(f"config key 'terminate_at_target' must be a bool, got {self.terminate_at_target!r}")
+
+    def _check_decay(self, g: Grid) -> None:
+        if not isinstance(self.Q_kwargs, dict):
+            raise ValueError(f"config key 'Q_kwargs' must be a dict, got {self.Q_kwargs!r}")
+        if isinstance(self.Q, str):
+            check_choice("Q", self.Q, set(DECAYS))
+            try:
+                make_decay(self.Q, g, np.random.default_rng(0), **self.Q_kwargs)
+            except TypeError as e:
+                raise ValueError(f"config key 'Q_kwargs' does not fit Q {self.Q!r}: {e}") from None
+        elif np.ndim(self.Q) == 0 and not isinstance(self.Q, np.ndarray):
+            set_number(self, "Q", low=0)
+        else:
+            Q = make_decay(self.Q, g)
+            Q.setflags(write=False)
+            object.__setattr__(self, "Q", Q)
+
+    def _check_field(self, g: Grid) -> None:
+        if self.field is not None:
+            check_choice("field", self.field, set(FIELDS))
+            if not self.q0 > 0:
+                raise ValueError(f"config key 'q0' must be > 0 with a field (prior variance 1/q0 - 1), got {self.q0!r}")
+        if not isinstance(self.field_kwargs, dict):
+            raise ValueError(f"config key 'field_kwargs' must be a dict, got {self.field_kwargs!r}")
+        if self.correlation is not None:
+            check_choice("correlation", self.correlation, {"gp"})
+            if self.field is None:
+                raise ValueError("config key 'correlation' needs a 'field' (the filter's measurements are of a field)")
+            n = g.shape[0] * g.shape[1]
+            if n > MAX_CORRELATED_CELLS:
+                raise ValueError(
+                    f"config key 'grid_shape' {g.shape} has {n} cells; correlation='gp' keeps a dense covariance over "
+                    f"at most {MAX_CORRELATED_CELLS} cells"
+                )
+        from ...field.kernels import check_kernel
+
+        try:
+            ell, nu = check_kernel(self.length_scale, self.nu)
+        except ValueError as e:
+            raise ValueError(f"config key 'length_scale'/'nu': {e}") from None
+        object.__setattr__(self, "length_scale", ell)
+        object.__setattr__(self, "nu", nu)
+        if self.split is not None:
+            check_choice("split", self.split, set(SPLITS))
+        keys = tuple(self.obs_keys) if isinstance(self.obs_keys, (tuple, list)) else None
+        if keys is None or any(k not in OBS_KEYS for k in keys) or len(set(keys)) != len(keys):
+            raise ValueError(f"config key 'obs_keys' must be distinct names in {sorted(OBS_KEYS)}, got {self.obs_keys!r}")
+        if "estimate" in keys and self.field is None:
+            raise ValueError("config key 'obs_keys' has 'estimate', which needs a 'field'")
+        object.__setattr__(self, "obs_keys", keys)
+        if self.field is not None:
+            from .field import make_truth
+
+            make_truth(self)  # a bad field_kwargs or data array fails here, at construction
+
+    @property
+    def varying_decay(self) -> bool:
+        """Whether ``Q`` is a map or a generator (not one number)."""
+        return isinstance(self.Q, (str, np.ndarray))
 
     @property
     def grid(self) -> Grid:

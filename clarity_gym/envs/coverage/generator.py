@@ -1,7 +1,7 @@
-"""Target clarity maps of the coverage task ``q_T(p)``: the paper's preset and generators for random instances.
+"""Maps of the coverage task: target clarity ``q_T(p)`` (the paper's preset and generators for random
+instances, by name in :data:`TARGETS`) and decay ``Q(p)`` (by name in :data:`DECAYS`).
 
-Each generator is ``f(grid, rng, **kwargs) -> (nx, ny) array in [0, 1]``; look them up by name in
-:data:`TARGETS`.
+Each generator is ``f(grid, rng, **kwargs) -> (nx, ny) array`` (targets in [0, 1], decays >= 0).
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 
 from ...grid import Grid
 
-__all__ = ["strips", "uniform", "random_blobs", "TARGETS", "make_target"]
+__all__ = ["strips", "uniform", "random_blobs", "hotspots", "TARGETS", "DECAYS", "make_target", "make_decay"]
 
 
 def strips(grid: Grid, rng=None, levels=(0.8, 0.5, 0.2), edges=(0.3, 0.7)) -> np.ndarray:
@@ -71,3 +71,44 @@ def make_target(spec, grid: Grid, rng=None, **kwargs) -> np.ndarray:
     if not np.all((q >= 0) & (q <= 1)):
         raise ValueError(f"config key 'target' must lie in [0, 1], got values in [{q.min()!r}, {q.max()!r}]")
     return q
+
+
+def hotspots(grid: Grid, rng=None, base=0.02, peak=(0.5, 1.5), n_spots=(1, 3), width=(0.08, 0.2)) -> np.ndarray:
+    """A random decay map: ``base`` everywhere plus ``n_spots`` (inclusive range) Gaussian bumps whose
+    peaks are drawn from ``peak`` and widths (std, in domain units of x) from ``width``: fast-changing
+    regions on a slowly changing background (the largest bump wins where they overlap)."""
+    rng = np.random.default_rng(rng)
+    k = int(rng.integers(n_spots[0], n_spots[1] + 1))
+    c = grid.centers()
+    lo, hi = grid.low, grid.high
+    bump = np.zeros(grid.shape)
+    for _ in range(k):
+        mu = rng.uniform(lo, hi)
+        sd = rng.uniform(*width) * (hi[0] - lo[0])
+        top = rng.uniform(*peak)
+        bump = np.maximum(bump, top * np.exp(-0.5 * ((c - mu) ** 2).sum(-1) / sd**2))
+    return float(base) + bump
+
+
+DECAYS = {"hotspots": hotspots}
+
+
+def make_decay(spec, grid: Grid, rng=None, **kwargs):
+    """The decay ``Q``: a number (returned as a float), a name in :data:`DECAYS` (drawn from ``rng``) or an
+    array of shape ``grid.shape``; ``ValueError`` naming a wrong shape, a negative or non-finite value."""
+    if isinstance(spec, str):
+        if spec not in DECAYS:
+            raise ValueError(f"config key 'Q' must be a number >= 0, one of {sorted(DECAYS)} or an array, got {spec!r}")
+        Q = DECAYS[spec](grid, rng, **kwargs)
+    elif np.ndim(spec) == 0:
+        return spec
+    else:
+        arr = np.asarray(spec)
+        if arr.dtype.kind not in "biuf":
+            raise ValueError(f"config key 'Q' must be a number, a name in {sorted(DECAYS)} or a real array, got an array of {arr.dtype}")
+        Q = arr.astype(np.float64)
+        if Q.shape != grid.shape:
+            raise ValueError(f"config key 'Q' map must have shape grid_shape {grid.shape}, got {Q.shape}")
+    if not np.all(np.isfinite(Q)) or np.any(Q < 0):
+        raise ValueError(f"config key 'Q' map must be finite and >= 0, got values in [{np.min(Q)!r}, {np.max(Q)!r}]")
+    return Q

@@ -9,10 +9,12 @@ from dataclasses import dataclass, fields
 import numpy as np
 from gymnasium import spaces
 
+from ...config import split_seed
 from ...grid import update_clarity_map
 from ..base import BatchState
 from .config import RESET_KEYS, CoverageConfig
-from .generator import make_target
+from .field import STREAM_BYTES, FieldPart, rmse
+from .generator import make_decay, make_target
 from .observations import OBS_TYPES
 
 __all__ = ["CoverageModel", "CoverageState", "config_groups", "coverage_metrics", "reset_targets"]
@@ -31,6 +33,13 @@ class CoverageState(BatchState):
     q_target: np.ndarray
     step: np.ndarray
     deficit: np.ndarray  #: mean clarity deficit of each map, cached for the reward
+    Q: np.ndarray | None = None  #: per-env decay maps ``(B, nx, ny)`` when ``Q`` is a generator, else None
+    m: np.ndarray | None = None  #: the true field ``(B, nx, ny)`` (float64), with a ``field``
+    mu: np.ndarray | None = None  #: the filter's estimate of it ``(B, nx, ny)`` (float64)
+    t0: np.ndarray | None = None  #: the episode's start time in the field's record ``(B,)`` (``"data"``)
+    m_scale: np.ndarray | None = None  #: the field's standard deviation per env ``(B,)``
+    S: np.ndarray | None = None  #: the joint covariance ``(B, n, n)`` of ``correlation="gp"``
+    streams: np.ndarray | None = None  #: each env's noise stream for the truth (``field.noise``), with a ``field``
 
 
 class CoverageModel:
@@ -51,6 +60,13 @@ class CoverageModel:
         self.sensor = config.make_sensor()
         self.state_low, self.state_high = self._state_bounds()
         self._pos_low, self._pos_high = self.grid.low, self.grid.high
+        cfg = config
+        if cfg.field is not None and self.device is not None:
+            raise ValueError(f"config key 'field' {cfg.field!r} runs on the numpy backend: use device=None, got device={device!r}")
+        self.field = None if cfg.field is None else FieldPart(self)
+        self._Q = float(cfg.Q) if not isinstance(cfg.Q, (np.ndarray, str)) else cfg.Q[None] if isinstance(cfg.Q, np.ndarray) else None
+        if isinstance(self._Q, np.ndarray) and self.device is not None:
+            self._Q = self.xp.as_tensor(self._Q, dtype=self.dtype, device=self.device)
         self._obs_low = self.state_low.astype(np.float32)
         self._obs_high = self.state_high.astype(np.float32)
         if self.xp is not np:
@@ -86,22 +102,9 @@ class CoverageModel:
 
     # -- core -----------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, batch: int = 1) -> CoverageState:
-        """``batch`` initial states, every random draw from ``rng``."""
-        return self._on_backend(self._reset_numpy(rng, batch, self.config))
-
-    def _reset_numpy(self, rng, batch, cfg) -> CoverageState:
-        n = self.dynamics.state_dim
-        x = np.zeros((batch, n))
-        if cfg.start == "random":
-            x[:, :2] = rng.uniform(self.grid.low, self.grid.high, size=(batch, 2))
-        else:
-            x[:, :2] = cfg.start
-        if cfg.dynamics == "dubins":
-            x[:, 2] = cfg.heading
-        q_target = np.stack([make_target(cfg.target, self.grid, rng, **cfg.target_kwargs) for _ in range(batch)])
-        q = np.full((batch, *self.grid.shape), float(cfg.q0))
-        deficit = _mean_deficit(q, q_target)
-        return CoverageState(x, q, q_target, np.zeros(batch, dtype=np.int64), deficit)
+        """``batch`` initial states, every random draw from ``rng`` (all rows' starts, then their targets,
+        decay maps and truths)."""
+        return self.reset_many([rng] * batch)
 
     def reset_many(self, rngs, configs=None) -> CoverageState:
         """One initial state per generator in ``rngs``; row ``i`` equals ``reset(rngs[i], 1)``.
@@ -118,6 +121,8 @@ class CoverageModel:
         configs = [self.config] * B if configs is None else list(configs)
         if len(configs) != B:
             raise ValueError(f"reset_many needs one config per generator, got {len(configs)} for {B}")
+        if any(cfg.split is not None for cfg in configs):  # a split row draws its instance from an episode seed
+            rngs = [np.random.default_rng(int(split_seed(rngs[i], c.split)[0])) if c.split else rngs[i] for i, c in enumerate(configs)]
         x = np.zeros((B, self.dynamics.state_dim))
         shape = (B, *self.grid.shape)
         if self.device is None:
@@ -125,6 +130,12 @@ class CoverageModel:
         else:  # built on the device: only random targets cross from the host
             q = self.xp.empty(shape, dtype=self.dtype, device=self.device)
             q_target = self.xp.empty(shape, dtype=self.dtype, device=self.device)
+        cfg0 = self.config
+        Q = np.empty(shape) if isinstance(cfg0.Q, str) else None
+        field = self.field is not None
+        m, mu, t0, scale = (np.empty(shape), np.empty(shape), np.zeros(B), np.zeros(B)) if field else (None,) * 4
+        streams = np.empty((B, STREAM_BYTES), np.uint8) if field else None
+        S = np.empty((B, shape[1] * shape[2], shape[1] * shape[2])) if field and cfg0.correlation else None
         for cfg, rows in config_groups(configs, self.config):
             if cfg.start == "random":
                 for i in rows:
@@ -137,30 +148,31 @@ class CoverageModel:
             at = np.asarray(rows) if self.device is None else self.xp.as_tensor(rows, device=self.device)
             q_target[at] = target if self.device is None else self.xp.as_tensor(target, dtype=self.dtype, device=self.device)
             q[at] = float(cfg.q0)
+            if Q is not None:
+                for i in rows:
+                    Q[i] = make_decay(cfg.Q, self.grid, rngs[i], **cfg.Q_kwargs)
+            if field:
+                self.field.reset_rows(cfg, rngs, rows, m, mu, t0, scale, S, streams)
         steps = np.zeros(B, dtype=np.int64)
         if self.device is not None:
             x = self.xp.as_tensor(x, device=self.device)
             steps = self.xp.as_tensor(steps, device=self.device)
+            if Q is not None:
+                Q = self.xp.as_tensor(Q, dtype=self.dtype, device=self.device)
         deficit = _mean_deficit(q, q_target)
-        return CoverageState(x, q, q_target, steps, deficit if self.device is None else deficit.double())
+        deficit = deficit if self.device is None else deficit.double()
+        if S is not None:
+            q[...] = self.field.filter.clarity(S)
+        return CoverageState(x, q, q_target, steps, deficit, Q, m, mu, t0, scale, S, streams)
 
-    def _on_backend(self, state: CoverageState) -> CoverageState:
-        """A float64 numpy state (from :meth:`reset`) moved to this model's backend and map dtype."""
-        if self.device is None:
-            if state.q.dtype == self.dtype and state.q_target.dtype == self.dtype:
-                return state
-            q, qt = state.q.astype(self.dtype), state.q_target.astype(self.dtype)
-            return CoverageState(state.x, q, qt, state.step, _mean_deficit(q, qt).astype(np.float64))
-        torch, dev = self.xp, self.device
-        q = torch.as_tensor(state.q, device=dev).to(self.dtype)
-        qt = torch.as_tensor(state.q_target, device=dev).to(self.dtype)
-        return CoverageState(
-            torch.as_tensor(state.x, dtype=torch.float64, device=dev),
-            q,
-            qt,
-            torch.as_tensor(state.step, device=dev),
-            _mean_deficit(q, qt).double(),
-        )
+    def decay(self, state: CoverageState):
+        """The decay ``Q`` of every cell: ``state.Q`` (drawn maps), the config's map (broadcast to the batch)
+        or its number."""
+        if state.Q is not None:
+            return state.Q
+        if isinstance(self._Q, float):
+            return self._Q
+        return self._Q.expand(state.q.shape) if self.device is not None else np.broadcast_to(self._Q, state.q.shape)
 
     def control(self, action: np.ndarray) -> np.ndarray:
         """Normalised action in ``[-1, 1]^m`` (clipped) to physical control.
@@ -184,7 +196,14 @@ class CoverageModel:
         """
         cfg = self.config
         x = state.x
-        q = update_clarity_map(state.q, cfg.Q, x, self.sensor, self.grid, cfg.dt)
+        Q = self.decay(state)
+        field = None
+        if self.field is None:
+            q = update_clarity_map(state.q, Q, x, self.sensor, self.grid, cfg.dt)
+        else:
+            q, win, gamma = update_clarity_map(state.q, Q, x, self.sensor, self.grid, cfg.dt, return_rates=True)
+            field = self.field.step(state, q, win, gamma, Q, rngs)
+            q = field[3]
         x = self.dynamics.step(x, self.control(action), cfg.dt)
         step = state.step + 1
         if self.device is None:
@@ -194,6 +213,8 @@ class CoverageModel:
             x[:, :2] = x[:, :2].clamp(self._pos_low_t, self._pos_high_t)
             t = step.double() * cfg.dt
         metrics = coverage_metrics(q, state.q_target, t)
+        if field is not None:
+            metrics["rmse"] = rmse(field[0], field[1])
         deficit = metrics["mean_deficit"]
         reward = state.deficit - deficit
         if cfg.terminate_at_target:
@@ -201,13 +222,22 @@ class CoverageModel:
         else:
             terminated = step < 0  # all False, in the state's namespace
         truncated = step >= cfg.n_steps
-        return CoverageState(x, q, state.q_target, step, deficit), reward, terminated, truncated, metrics
+        if field is None:
+            new = CoverageState(x, q, state.q_target, step, deficit, state.Q)
+        else:
+            new = CoverageState(
+                x, q, state.q_target, step, deficit, state.Q, field[0], field[1], state.t0, state.m_scale, field[2], field[4]
+            )
+        return new, reward, terminated, truncated, metrics
 
     def observe(self, state: CoverageState) -> dict:
         return OBS_TYPES[self.config.obs_type].observe(self, state)
 
     def metrics(self, state: CoverageState) -> dict:
-        return coverage_metrics(state.q, state.q_target, self._time(state.step))
+        out = coverage_metrics(state.q, state.q_target, self._time(state.step))
+        if state.m is not None:
+            out["rmse"] = rmse(state.m, state.mu)
+        return out
 
     def _time(self, step):
         """Elapsed time ``step * dt`` (float64)."""

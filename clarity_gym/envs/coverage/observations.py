@@ -16,6 +16,10 @@ a policy trained on it can also be driven from the ``dict`` observation, see :fu
 | `global_deficit` | `Box(0, 1, (px * py,))`            | the deficit map average-pooled to ``px x py`` blocks |
 | `global_target`  | `Box(0, 1, (px * py,))`            | the target map ``q_T`` pooled likewise (where clarity will be needed again as it decays) |
 
+With ``obs_keys`` (any type): ``"decay"`` adds the decay map ``Q`` (``dict``: `decay`, flat; ``ego``:
+`global_decay`, pooled) and ``"estimate"`` the filter's estimate of the field (`estimate` /
+`global_estimate`), both float32 boxes bounded only by float32's range.
+
 Arrays are flattened in C order of ``[ix, iy]``. ``w = 2 r + 1`` with ``r = ceil(2 * footprint_radius /
 cell width)`` cells; pooling to ``ego_pool`` blocks (default ``(16, 16)``, fewer on a smaller grid), which split
 the cells as evenly as ``round(linspace)`` allows. numpy arrays or torch tensors (the model's backend).
@@ -30,7 +34,29 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["OBS_TYPES", "DictObservation", "EgoObservation", "ego_from_dict", "ego_layout", "obs_maps"]
+__all__ = ["OBS_KEYS", "OBS_TYPES", "DictObservation", "EgoObservation", "ego_from_dict", "ego_layout", "obs_maps"]
+
+#: Extra maps an observation can carry (config key ``obs_keys``): name -> (low, high) of its box.
+_BIG = float(np.finfo(np.float32).max)
+OBS_KEYS = {"decay": (0.0, _BIG), "estimate": (-_BIG, _BIG)}
+
+
+def _extra_maps(model, state) -> dict:
+    """The ``obs_keys`` maps of a state, ``(B, nx, ny)`` in the model's backend."""
+    out = {}
+    for k in model.config.obs_keys:
+        if k == "decay":
+            Q = model.decay(state)
+            out[k] = Q if getattr(Q, "ndim", 0) else (state.q * 0.0 + Q)
+        else:
+            out[k] = state.mu
+    return out
+
+
+def _flat32(model, a, B):
+    if model.device is not None:
+        return model.xp.as_tensor(a, device=model.device).reshape(B, -1).to(model.xp.float32, copy=True)
+    return np.asarray(a, dtype=np.float32).reshape(B, -1)
 
 
 class DictObservation:
@@ -48,18 +74,21 @@ class DictObservation:
                 "state": spaces.Box(model.state_low.astype(np.float32), model.state_high.astype(np.float32), dtype=np.float32),
                 "clarity": spaces.Box(0.0, 1.0, shape, np.float32),
                 "target": spaces.Box(0.0, 1.0, shape, np.float32),
+                **{k: spaces.Box(*OBS_KEYS[k], shape, np.float32) for k in model.config.obs_keys},
             }
         )
 
     @staticmethod
     def observe(model, state) -> dict:
         B = len(state.x)
+        extra = {k: _flat32(model, v, B) for k, v in _extra_maps(model, state).items()}
         if model.device is not None:
             f32 = model.xp.float32
             return {
                 "state": state.x.to(f32).clamp_(model._obs_low_t, model._obs_high_t),
                 "clarity": state.q.reshape(B, -1).to(f32, copy=True),
                 "target": state.q_target.reshape(B, -1).to(f32, copy=True),
+                **extra,
             }
         x = state.x.astype(np.float32)
         # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
@@ -68,6 +97,7 @@ class DictObservation:
             "state": x,
             "clarity": state.q.reshape(B, -1).astype(np.float32),
             "target": state.q_target.reshape(B, -1).astype(np.float32),
+            **extra,
         }
 
 
@@ -116,6 +146,7 @@ class EgoObservation:
                 "local_deficit": spaces.Box(0.0, 1.0, (w * w,), np.float32),
                 "global_deficit": spaces.Box(0.0, 1.0, (px * py,), np.float32),
                 "global_target": spaces.Box(0.0, 1.0, (px * py,), np.float32),
+                **{f"global_{k}": spaces.Box(*OBS_KEYS[k], (px * py,), np.float32) for k in model.config.obs_keys},
             }
         )
 
@@ -182,6 +213,11 @@ class EgoObservation:
             "global_deficit": g_def.reshape(B, -1),
             "global_target": g_tgt.reshape(B, -1),
         }
+        for k, v in _extra_maps(model, state).items():
+            v = v if torch else np.asarray(v, dtype=model._np_dtype)
+            if torch:
+                v = xp.as_tensor(v, dtype=model.dtype, device=model.device)
+            parts[f"global_{k}"] = (px_m @ v @ py_m).reshape(B, -1)
         if torch:
             f32 = xp.float32
             out = {k: v.to(f32) for k, v in parts.items()}
@@ -205,7 +241,12 @@ def ego_from_dict(model, observation: dict) -> dict:
     shape = (B, *model.grid.shape)
     q = np.asarray(observation["clarity"], dtype=model._np_dtype).reshape(shape)
     qt = np.asarray(observation["target"], dtype=model._np_dtype).reshape(shape)
-    return EgoObservation.observe(model, SimpleNamespace(x=x, q=q, q_target=qt))
+    missing = [k for k in model.config.obs_keys if k not in observation]
+    if missing:
+        raise ValueError(f"the ego observation needs {missing} in the dict observation: make the dict env with obs_keys={missing}")
+    Q = np.asarray(observation["decay"], dtype=np.float64).reshape(shape) if "decay" in model.config.obs_keys else None
+    mu = np.asarray(observation["estimate"], dtype=np.float64).reshape(shape) if "estimate" in model.config.obs_keys else None
+    return EgoObservation.observe(model, SimpleNamespace(x=x, q=q, q_target=qt, Q=Q, mu=mu))
 
 
 #: Observation types by name (``obs_type`` config key).

@@ -1,0 +1,261 @@
+"""The coverage task's field: the true quantity ``m(p, t)`` the robot measures and the filter's estimate
+``mu`` kept beside the clarity map (config keys ``field``, ``field_kwargs``, ``correlation``).
+
+Field models (``field=``), each with ``field_kwargs``:
+
+- ``"brownian"`` (the paper's model, eq. mdot): ``dm/dt = w``, ``w ~ N(0, Q(p))`` per cell (spatially
+  correlated with the filter's Matérn kernel when ``correlation="gp"``), started from the filter's prior
+  ``N(0, 1/q0 - 1)``. No options. The truth follows the filter's model, so the squared error is calibrated.
+- ``"stgp"``: a spatiotemporal Gaussian process, Matérn in space (``length_scale``, default 0.2 of the
+  domain's x extent; ``nu``, default 1.5) times an OU kernel in time (``time_scale`` in s; default
+  ``2 variance / Q(p)`` per cell, the OU process whose diffusion is the filter's ``Q``, so a decay map
+  gives fast-changing regions), marginal ``variance`` (default the prior variance ``1/q0 - 1``); sampled
+  exactly on the grid at the step times (:class:`clarity_gym.field.stgp.STGPTruth`).
+- ``"data"``: a user's array ``(T, nx, ny)`` or file (``data=``; ``.npz``, or NetCDF with the ``netcdf``
+  extra; ``key``, ``data_dt``), resampled to the grid and step times and normalised to zero mean and the
+  prior variance (``normalise=True``; :class:`clarity_gym.field.data.DataTruth`); each episode starts at
+  a random time of the record (of the ``split``'s block of it).
+
+Over a step the sensor's information rate ``gamma`` is held (the exact clarity step); the filter is the
+split of :mod:`clarity_gym.field.kalman`: the measurement ``z = m(t + dt/2) + N(0, 1/g)`` of every cell
+with ``gamma > 0`` updates the estimate with gain ``K = g (P + a) / (1 + g (P + a))``, ``P = 1/q - 1``
+(:func:`~clarity_gym.field.kalman.estimate_step`).
+``m(t + dt/2)`` is the Brownian bridge sample for ``"brownian"`` (drawn as part of the measurement
+noise) and the linear interpolation of the step's ends otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ...clarity import variance_from_clarity
+from ...config import check_number
+from ...field.kalman import estimate_step, measure, split_parameters
+from ...field.noise import seed_streams, stream_normals
+from ..base import row_normals
+
+#: Bytes of one env's noise stream state (:func:`clarity_gym.field.noise.seed_streams`).
+STREAM_BYTES = 5056
+
+__all__ = ["STREAM_BYTES", "make_truth", "FieldPart", "BrownianTruth", "STGPFieldTruth", "DataFieldTruth"]
+
+
+def _prior_variance(cfg) -> float:
+    return float(variance_from_clarity(float(cfg.q0)))
+
+
+def _take(kwargs: dict, allowed: set, name: str) -> dict:
+    bad = sorted(set(kwargs) - allowed)
+    if bad:
+        raise ValueError(f"config key 'field_kwargs' has {bad}, not options of field {name!r} (allowed: {sorted(allowed)})")
+    return kwargs
+
+
+class BrownianTruth:
+    """``dm/dt = w`` per cell (eq. mdot), from the prior ``N(0, P0)``; spatially correlated increments and
+    prior (the filter's kernel) with ``correlation="gp"``."""
+
+    def __init__(self, cfg):
+        _take(cfg.field_kwargs, set(), "brownian")
+        self.grid = cfg.grid
+        self.P0 = _prior_variance(cfg)
+        self.sampler = None
+        if cfg.correlation == "gp":
+            from ...field.stgp import MaternSampler
+
+            self.sampler = MaternSampler(self.grid, cfg.length_scale, cfg.nu, 1.0)
+
+    def _unit(self, streams):
+        n = self.grid.shape[0] * self.grid.shape[1] if self.sampler is None else self.sampler.n_normals
+        z, streams = stream_normals(streams, n)
+        B = len(z)
+        return (z.reshape(B, *self.grid.shape) if self.sampler is None else self.sampler.transform(z)), streams
+
+    def scale(self, cfg) -> float:
+        return math.sqrt(_prior_variance(cfg))
+
+    def reset(self, rng, scale) -> tuple[np.ndarray, float]:
+        n = self.grid.shape[0] * self.grid.shape[1] if self.sampler is None else self.sampler.n_normals
+        z = rng.standard_normal((1, n))
+        return scale * (z.reshape(self.grid.shape) if self.sampler is None else self.sampler.transform(z)[0]), 0.0
+
+    def advance(self, m, t0, step, Q, dt, streams, scale):
+        """``(m_mid, m_end, mid_var, streams)`` over the step: with independent cells the end is drawn and
+        the middle is the bridge mean with the bridge variance ``Q dt / 4`` left to the measurement noise;
+        with correlated cells both halves are drawn."""
+        if self.sampler is None:
+            z, streams = self._unit(streams)
+            m_end = m + np.sqrt(Q * dt) * z
+            return 0.5 * (m + m_end), m_end, Q * (dt / 4.0), streams
+        half = np.sqrt(Q * (dt / 2.0))
+        z1, streams = self._unit(streams)
+        z2, streams = self._unit(streams)
+        m_mid = m + half * z1
+        return m_mid, m_mid + half * z2, 0.0, streams
+
+
+class STGPFieldTruth:
+    """The ``"stgp"`` truth: :class:`clarity_gym.field.stgp.STGPTruth` (unit variance, scaled per env by
+    the standard deviation of its config) with the decay-derived time scale ``2 variance / Q(p)``."""
+
+    def __init__(self, cfg):
+        from ...field.stgp import STGPTruth
+
+        kw = dict(_take(cfg.field_kwargs, {"length_scale", "nu", "variance", "time_scale"}, "stgp"))
+        (x_lo, x_hi), _ = cfg.grid.bounds
+        self.variance = kw.pop("variance", None)
+        if self.variance is not None:
+            check_number("field_kwargs['variance']", self.variance, low=0, low_open=True)
+        ts = kw.pop("time_scale", None)
+        self.decay_time_scale = ts is None  #: tau = 2 variance / Q, per cell and env
+        self.truth = STGPTruth(cfg.grid, cfg.dt, kw.pop("length_scale", 0.2 * (x_hi - x_lo)), kw.pop("nu", 1.5), 1.0, math.inf if ts is None else ts)
+
+    def scale(self, cfg) -> float:
+        return math.sqrt(self.variance if self.variance is not None else _prior_variance(cfg))
+
+    def reset(self, rng, scale):
+        return scale * self.truth.initial(rng.standard_normal((1, self.truth.n_normals)))[0], 0.0
+
+    def advance(self, m, t0, step, Q, dt, streams, scale):
+        z, streams = stream_normals(streams, self.truth.n_normals)
+        s = scale[:, None, None]
+        rate = Q * dt / (2.0 * s * s) if self.decay_time_scale else None  # dt / tau
+        m_end = self.truth.advance(m, z, dt_over_tau=rate, scale=s)
+        return 0.5 * (m + m_end), m_end, 0.0, streams
+
+
+class DataFieldTruth:
+    """The ``"data"`` truth: :class:`clarity_gym.field.data.DataTruth`, an episode a window of the record
+    starting at a uniform random time of the split's block."""
+
+    def __init__(self, cfg):
+        from ...field.data import DataTruth
+
+        kw = dict(_take(cfg.field_kwargs, {"data", "key", "data_dt", "normalise", "variance"}, "data"))
+        if "data" not in kw:
+            raise ValueError("field 'data' needs field_kwargs={'data': an array (T, nx, ny) or a .npz/.nc path}")
+        source = kw.pop("data")
+        if "key" in kw:
+            from ...field.data import load_field_data
+
+            source = load_field_data(source, key=kw.pop("key"))
+        self.variance = kw.pop("variance", None)
+        if self.variance is not None:
+            check_number("field_kwargs['variance']", self.variance, low=0, low_open=True)
+        self.normalise = kw.get("normalise", True)
+        self.truth = DataTruth(source, cfg.grid, cfg.dt, cfg.horizon, variance=1.0, **kw)
+        self.range = self.truth.start_range(cfg.split)
+
+    def scale(self, cfg) -> float:
+        """The normalised record's standard deviation (1 for raw units)."""
+        if not self.normalise:
+            return 1.0
+        return math.sqrt(self.variance if self.variance is not None else _prior_variance(cfg))
+
+    def reset(self, rng, scale):
+        t0 = float(rng.uniform(*self.range)) if self.range[1] > self.range[0] else float(self.range[0])
+        return scale * self.truth.at(np.array([t0]))[0], t0
+
+    def advance(self, m, t0, step, Q, dt, streams, scale):
+        t = t0 + step * dt
+        s = scale[:, None, None]
+        return s * self.truth.at(t + 0.5 * dt), s * self.truth.at(t + dt), 0.0, streams
+
+
+TRUTHS = {"brownian": BrownianTruth, "stgp": STGPFieldTruth, "data": DataFieldTruth}
+
+
+def make_truth(cfg):
+    """The truth model of a config with a ``field`` (``ValueError`` naming a bad option)."""
+    try:
+        return TRUTHS[cfg.field](cfg)
+    except TypeError as e:
+        raise ValueError(f"config key 'field_kwargs' does not fit field {cfg.field!r}: {e}") from None
+
+
+class FieldPart:
+    """The field of a coverage model (numpy): truth reset and advance, the filter's estimate, ``rmse``."""
+
+    def __init__(self, model):
+        self.model = model
+        cfg = model.config
+        self.grid = model.grid
+        self._truths: dict[int, object] = {id(cfg): make_truth(cfg)}
+        self._keep = [cfg]  # the configs behind the ids in _truths
+        self.filter = None
+        if cfg.correlation == "gp":
+            from ...field.gp import CorrelatedFilter
+
+            self.filter = CorrelatedFilter(self.grid, cfg.length_scale, cfg.nu)
+
+    def truth(self, cfg):
+        t = self._truths.get(id(cfg))
+        if t is None:
+            t = self._truths[id(cfg)] = make_truth(cfg)
+            self._keep.append(cfg)
+        return t
+
+    def reset_rows(self, cfg, rngs, rows, m, mu, t0, scale, S, streams):
+        """Fill rows ``rows`` of the truth ``m``, estimate ``mu``, start times ``t0``, field scales, noise
+        ``streams`` and (correlated) covariance ``S`` for config ``cfg``, each row drawing from ``rngs[i]``.
+        The truth's steps use only the batch config's keys plus these per-env values, so envs whose
+        reset keys differ (``q0``, ``split``) still step as their single envs do."""
+        truth = self.truth(cfg)
+        scale[rows] = truth.scale(cfg)
+        for i in rows:
+            m[i], t0[i] = truth.reset(rngs[i], scale[i])
+            streams[i] = seed_streams(rngs[i])
+        mu[rows] = 0.0
+        if S is not None:
+            S[rows] = self.filter.prior(float(cfg.q0), len(rows))[1]
+
+    def step(self, state, q_new, win, gamma, Q, rngs):
+        """``(m, mu, S, q, streams)`` after the step: the truth advanced (from the rows' ``streams``), the
+        estimate updated from measurements of the cells ``win`` with rates ``gamma`` (their noise from
+        ``rngs[i]``); ``q`` is ``q_new`` (independent cells) or the correlated filter's marginal clarity."""
+        cfg = self.model.config
+        dt = cfg.dt
+        m_mid, m_end, mid_var, streams = self.truth(cfg).advance(
+            state.m, state.t0, state.step, Q, dt, state.streams, state.m_scale
+        )
+        Qw = Q[win] if np.ndim(Q) else Q
+        if self.filter is None:
+            mu = state.mu.copy()
+            a, g = split_parameters(gamma, Qw, dt)
+            noise = row_normals(rngs, g[0].size, len(g)).reshape(g.shape)
+            z = measure(m_mid[win], g, noise, mid_var[win] if np.ndim(mid_var) else mid_var)
+            P = variance_from_clarity(np.asarray(state.q[win], dtype=np.float64))
+            mu[win] = estimate_step(mu[win], P, z, a, g)
+            return m_end, mu, None, q_new, streams
+        idx, gcells = _flat_window(self.grid, win, gamma)
+        B = len(idx)
+        Qc = Q.reshape(B, -1) if np.ndim(Q) else Q
+        _, g = split_parameters(gcells, np.take_along_axis(Qc, idx, 1) if np.ndim(Q) else Q, dt)
+        # mid_var is 0 here: correlated truths draw the middle of the step themselves
+        z = measure(np.take_along_axis(m_mid.reshape(B, -1), idx, 1), g, row_normals(rngs, idx.shape[1], B))
+        mu, S = self.filter.step(state.mu.reshape(B, -1), state.S, Qc, gcells, idx, z, dt)
+        return m_end, mu.reshape(state.mu.shape), S, self.filter.clarity(S).astype(q_new.dtype), streams
+
+
+def _flat_window(grid, win, gamma):
+    """``(idx (B, k), gamma (B, k))``: the flat cell indices of an index window of ``update_clarity_map``
+    and the rates there."""
+    nx, ny = grid.shape
+    B = gamma.shape[0]
+    _, wi, wj = win
+    if isinstance(wi, slice):
+        rows = np.arange(nx)[wi][None].repeat(B, 0)
+        cols = np.arange(ny)[wj][None].repeat(B, 0)
+    else:
+        rows, cols = wi[:, :, 0], wj[:, 0, :]
+    idx = (rows[:, :, None] * ny + cols[:, None, :]).reshape(B, -1)
+    return idx, gamma.reshape(B, -1)
+
+
+def rmse(m, mu):
+    """Root-mean-square error of the estimate over the cells of each map ``(B, nx, ny)``."""
+    d = (m - mu).reshape(len(m), -1)
+    d *= d
+    return np.sqrt(d.sum(1) / d.shape[1])  # row by row: a batch row equals its single env bitwise
