@@ -76,7 +76,8 @@ class SB3Policy(Policy):
             from clarity_gym.envs.coverage import CoverageModel
 
             pool = trained.ego_pool if trained is not None else self.env_kwargs.get("ego_pool", config.ego_pool)
-            self._ego_model = CoverageModel(dataclasses.replace(config, obs_type="ego", ego_pool=pool))
+            keys = trained.obs_keys if trained is not None else tuple(self.env_kwargs.get("obs_keys", config.obs_keys))
+            self._ego_model = CoverageModel(dataclasses.replace(config, obs_type="ego", ego_pool=pool, obs_keys=keys))
             if not _same_space(self._ego_model.observation_space(), mspace):
                 raise ValueError(f"{p}: the model's observation space {mspace} does not fit this env's ego observation")
             self._convert = "ego_from_dict"

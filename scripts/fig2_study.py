@@ -79,8 +79,8 @@ class DensityErgodic(ErgodicPolicy):
 
     kind = "deficit"
 
-    def target_density(self, q, q_target):
-        ttc = clarity_time_density(q, q_target, self.setup.gamma, self.setup.Q, self.cap)
+    def target_density(self, q, q_target, Q=None):
+        ttc = clarity_time_density(q, q_target, self.setup.gamma, self.setup.Q if Q is None else Q, self.cap)
         if self.kind == "deficit":  # max(q_T - q, 0)
             return np.maximum(q_target - q, 0.0)
         if self.kind == "qT":  # the target map itself
