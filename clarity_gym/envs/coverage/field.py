@@ -83,12 +83,13 @@ class BrownianTruth:
 
     def advance(self, m, t0, step, Q, dt, streams, scale):
         """``(m_mid, m_end, mid_var, streams)`` over the step: with independent cells the end is drawn and
-        the middle is the bridge mean with the bridge variance ``Q dt / 4`` left to the measurement noise;
-        with correlated cells both halves are drawn."""
+        the middle (``None``: the caller takes the bridge mean ``(m + m_end) / 2`` where it measures) has
+        the bridge variance ``Q dt / 4`` left to the measurement noise; with correlated cells both halves
+        are drawn."""
         if self.sampler is None:
             z, streams = self._unit(streams)
-            m_end = m + np.sqrt(Q * dt) * z
-            return 0.5 * (m + m_end), m_end, Q * (dt / 4.0), streams
+            z *= np.sqrt(Q * dt)
+            return None, m + z, Q * (dt / 4.0), streams
         half = np.sqrt(Q * (dt / 2.0))
         z1, streams = self._unit(streams)
         z2, streams = self._unit(streams)
@@ -122,8 +123,7 @@ class STGPFieldTruth:
         z, streams = stream_normals(streams, self.truth.n_normals)
         s = scale[:, None, None]
         rate = Q * dt / (2.0 * s * s) if self.decay_time_scale else None  # dt / tau
-        m_end = self.truth.advance(m, z, dt_over_tau=rate, scale=s)
-        return 0.5 * (m + m_end), m_end, 0.0, streams
+        return None, self.truth.advance(m, z, dt_over_tau=rate, scale=s), 0.0, streams
 
 
 class DataFieldTruth:
@@ -220,15 +220,19 @@ class FieldPart:
         m_mid, m_end, mid_var, streams = self.truth(cfg).advance(
             state.m, state.t0, state.step, Q, dt, state.streams, state.m_scale
         )
-        Qw = Q[win] if np.ndim(Q) else Q
+        if m_mid is None:  # the truth's mean over the step, at the measured cells only
+            m_mid = _Midpoint(state.m, m_end)
         if self.filter is None:
+            maps = isinstance(Q, np.ndarray)
             mu = state.mu.copy()
-            a, g = split_parameters(gamma, Qw, dt)
+            a, g = split_parameters(gamma, Q[win] if maps else Q, dt)
             noise = row_normals(rngs, g[0].size, len(g)).reshape(g.shape)
-            z = measure(m_mid[win], g, noise, mid_var[win] if np.ndim(mid_var) else mid_var)
-            P = variance_from_clarity(np.asarray(state.q[win], dtype=np.float64))
+            z = measure(m_mid[win], g, noise, mid_var[win] if maps else mid_var)
+            P = variance_from_clarity(state.q[win].astype(np.float64))
             mu[win] = estimate_step(mu[win], P, z, a, g)
             return m_end, mu, None, q_new, streams
+        if isinstance(m_mid, _Midpoint):
+            m_mid = m_mid.full()
         idx, gcells = _flat_window(self.grid, win, gamma)
         B = len(idx)
         Qc = Q.reshape(B, -1) if np.ndim(Q) else Q
@@ -237,6 +241,54 @@ class FieldPart:
         z = measure(np.take_along_axis(m_mid.reshape(B, -1), idx, 1), g, row_normals(rngs, idx.shape[1], B))
         mu, S = self.filter.step(state.mu.reshape(B, -1), state.S, Qc, gcells, idx, z, dt)
         return m_end, mu.reshape(state.mu.shape), S, self.filter.clarity(S).astype(q_new.dtype), streams
+
+    def step_cells(self, state, q_new, rows, idx, gamma, Q, rngs):
+        """:meth:`step` with the measured cells given as flat lists (independent cells only): cell
+        ``idx[k]`` (``ix * ny + iy``) of batch row ``rows[k]`` is measured once, with the information rate
+        ``gamma[k]`` held over the step (a team's fused ``sum_i C_i^2 / R_i``, eq. clarity_dynamics), so
+        its information is ``g`` of :func:`~clarity_gym.field.kalman.split_parameters` and its estimate
+        takes :func:`~clarity_gym.field.kalman.estimate_step`. Row ``b``'s noise is drawn from ``rngs[b]``
+        (all rows from ``rngs`` if it is one generator), one normal per listed cell in the order listed;
+        cells with ``gamma = 0`` keep their mean. Returns ``(m, mu, None, q_new, streams)``."""
+        if self.filter is not None:
+            raise ValueError("FieldPart.step_cells keeps independent cells: correlation='gp' is not supported here")
+        cfg = self.model.config
+        dt = cfg.dt
+        m_mid, m_end, mid_var, streams = self.truth(cfg).advance(
+            state.m, state.t0, state.step, Q, dt, state.streams, state.m_scale
+        )
+        rows, idx = np.asarray(rows, dtype=np.int64), np.asarray(idx, dtype=np.int64)
+        flat = rows * (state.mu.size // len(state.mu)) + idx
+        a, g = split_parameters(np.asarray(gamma, dtype=np.float64), np.asarray(Q).reshape(-1)[flat] if np.ndim(Q) else Q, dt)
+        noise = np.empty(len(flat))
+        order = np.argsort(rows, kind="stable")
+        start = 0
+        for b, count in enumerate(np.bincount(rows, minlength=len(state.mu))):
+            if count:
+                rng = rngs if isinstance(rngs, np.random.Generator) else rngs[b]
+                noise[order[start : start + count]] = rng.standard_normal(count)
+                start += count
+        z = measure(m_mid.reshape(-1)[flat], g, noise, np.reshape(mid_var, -1)[flat] if np.ndim(mid_var) else mid_var)
+        P = variance_from_clarity(state.q.reshape(-1)[flat].astype(np.float64))
+        mu = state.mu.copy()
+        cells = mu.reshape(-1)
+        cells[flat] = estimate_step(cells[flat], P, z, a, g)
+        return m_end, mu, None, q_new, streams
+
+
+class _Midpoint:
+    """``(m + m_end) / 2``, evaluated only where indexed."""
+
+    def __init__(self, m, m_end):
+        self.m, self.m_end = m, m_end
+
+    def __getitem__(self, win):
+        out = self.m[win] + self.m_end[win]
+        out *= 0.5
+        return out
+
+    def full(self):
+        return 0.5 * (self.m + self.m_end)
 
 
 def _flat_window(grid, win, gamma):
@@ -256,6 +308,6 @@ def _flat_window(grid, win, gamma):
 
 def rmse(m, mu):
     """Root-mean-square error of the estimate over the cells of each map ``(B, nx, ny)``."""
-    d = (m - mu).reshape(len(m), -1)
-    d *= d
+    d = np.subtract(m, mu).reshape(len(m), -1)
+    np.square(d, out=d)
     return np.sqrt(d.sum(1) / d.shape[1])  # row by row: a batch row equals its single env bitwise
