@@ -227,7 +227,7 @@ class FieldPart:
             mu = state.mu.copy()
             a, g = split_parameters(gamma, Q[win] if maps else Q, dt)
             noise = row_normals(rngs, g[0].size, len(g)).reshape(g.shape)
-            z = measure(m_mid[win], g, noise, mid_var[win] if maps else mid_var)
+            z = measure(m_mid[win], g, noise, mid_var[win] if isinstance(mid_var, np.ndarray) else mid_var)
             P = variance_from_clarity(state.q[win].astype(np.float64))
             mu[win] = estimate_step(mu[win], P, z, a, g)
             return m_end, mu, None, q_new, streams
@@ -258,9 +258,15 @@ class FieldPart:
             state.m, state.t0, state.step, Q, dt, state.streams, state.m_scale
         )
         rows, idx = np.asarray(rows, dtype=np.int64), np.asarray(idx, dtype=np.int64)
-        flat = rows * (state.mu.size // len(state.mu)) + idx
-        a, g = split_parameters(np.asarray(gamma, dtype=np.float64), np.asarray(Q).reshape(-1)[flat] if np.ndim(Q) else Q, dt)
-        noise = np.empty(len(flat))
+        ny = state.mu.shape[-1]
+        cell = (rows, idx // ny, idx % ny)
+        if m_mid is None:  # the truth's mean over the step, (m + m_end) / 2, at the measured cells
+            m_at = state.m[cell] + m_end[cell]
+            m_at *= 0.5
+        else:
+            m_at = m_mid[cell]
+        a, g = split_parameters(np.asarray(gamma, dtype=np.float64), Q[cell] if np.ndim(Q) else Q, dt)
+        noise = np.empty(len(rows))
         order = np.argsort(rows, kind="stable")
         start = 0
         for b, count in enumerate(np.bincount(rows, minlength=len(state.mu))):
@@ -268,11 +274,10 @@ class FieldPart:
                 rng = rngs if isinstance(rngs, np.random.Generator) else rngs[b]
                 noise[order[start : start + count]] = rng.standard_normal(count)
                 start += count
-        z = measure(m_mid.reshape(-1)[flat], g, noise, np.reshape(mid_var, -1)[flat] if np.ndim(mid_var) else mid_var)
-        P = variance_from_clarity(state.q.reshape(-1)[flat].astype(np.float64))
+        z = measure(m_at, g, noise, mid_var[cell] if np.ndim(mid_var) else mid_var)
+        P = variance_from_clarity(state.q[cell].astype(np.float64))
         mu = state.mu.copy()
-        cells = mu.reshape(-1)
-        cells[flat] = estimate_step(cells[flat], P, z, a, g)
+        mu[cell] = estimate_step(mu[cell], P, z, a, g)
         return m_end, mu, None, q_new, streams
 
 
