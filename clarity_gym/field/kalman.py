@@ -22,8 +22,7 @@ from .._backend import float_limits, namespace
 
 __all__ = ["split_parameters", "kalman_gain", "filter_variance_step", "measure", "estimate_step"]
 
-_TINY = 1e-150  # tanh(x/2)/(x/2) and sinh(x)/x are exactly 1 in float64 below this x
-_SINH_MAX = 700.0  # sinh overflows float64 beyond 710
+_SINH_MAX = 80.0  # sinh(x)/x is finite here in float32 and float64; beyond it g is huge (K = 1 to rounding)
 _FMAX = float(np.finfo(np.float64).max)
 _GMIN = 1e-300  # the information of an unmeasured cell in measure(): a finite noise scale
 
@@ -37,22 +36,33 @@ def split_parameters(gamma, Q, dt):
     """
     xp = namespace(gamma, Q)
     if xp is np:
-        gamma = np.minimum(gamma, _FMAX)
+        gamma = np.asarray(gamma)
+        gamma = np.minimum(gamma, np.finfo(gamma.dtype).max if gamma.dtype.kind == "f" else _FMAX)
         x = np.sqrt(gamma * Q) * dt
-        x = np.maximum(x, _TINY)
+        x = np.maximum(x, _tiny(x.dtype))  # tanh(x/2)/(x/2) and sinh(x)/x are exactly 1 below it
         h = 0.5 * x
-        return (0.5 * dt) * Q * (np.tanh(h) / h), (gamma * dt) * (np.sinh(np.minimum(x, _SINH_MAX)) / x)
+        xs = np.minimum(x, _SINH_MAX)
+        return (0.5 * dt) * Q * (np.tanh(h) / h), (gamma * dt) * (np.sinh(xs) / xs)
     gamma = gamma.clamp(max=float_limits(gamma)[0])
-    x = (xp.sqrt(gamma * Q) * dt).clamp(min=_TINY)
+    x = (xp.sqrt(gamma * Q) * dt).clamp(min=_tiny(np.dtype(str(gamma.dtype).split(".")[-1])))
     h = 0.5 * x
-    return (0.5 * dt) * Q * (xp.tanh(h) / h), (gamma * dt) * (xp.sinh(x.clamp(max=_SINH_MAX)) / x)
+    xs = x.clamp(max=_SINH_MAX)
+    return (0.5 * dt) * Q * (xp.tanh(h) / h), (gamma * dt) * (xp.sinh(xs) / xs)
+
+
+def _tiny(dtype) -> float:
+    """The square root of the smallest normal number of ``dtype``: below it ``tanh(x)/x = sinh(x)/x = 1``."""
+    return float(np.sqrt(np.finfo(dtype if np.dtype(dtype).kind == "f" else np.float64).tiny))
 
 
 def kalman_gain(P_prior, g):
-    """Gain ``K = g P / (1 + g P)`` of a measurement with information ``g`` of a finite prior variance
-    ``P`` (``0`` for ``g = 0``)."""
+    """Gain ``K = g P / (1 + g P)`` of a measurement with information ``g`` of a prior variance ``P``
+    (``0`` for ``g = 0`` and finite ``P``, ``1`` for ``g P = inf``)."""
     gP = g * P_prior
-    return gP / (1.0 + gP)
+    K = gP / (1.0 + gP)
+    if namespace(K) is np:
+        return K if np.isfinite(K).all() else np.where(np.isinf(gP), 1.0, K)
+    return K.where(~K.isnan() | ~gP.isinf(), K.new_ones(()))
 
 
 def filter_variance_step(P, gamma, Q, dt):
