@@ -37,6 +37,9 @@ class TeamConfig(CoverageConfig):
     - ``comm_radius``: metres, ``>= 0`` (``inf``: always connected); read with ``sharing="range"`` only.
     - ``min_separation``: ``None`` (no check) or metres: robots closer than this collide; collisions count
       in ``info`` and, with ``terminate_on_collision``, end the episode.
+    - ``Q``, ``field``, ``obs_keys``, ``split``: as in the coverage task, for the team's map(s). A ``field``
+      needs ``sharing="global"`` (one shared estimate); ``correlation`` is not supported for teams (the
+      team's filter keeps independent cells).
 
     A per-robot key keeps the form it was given (``robot_values(key)`` gives the ``n_robots`` values;
     ``robot_starts`` the start positions). Every robot's own view (:meth:`robot_config`) is a valid
@@ -64,6 +67,14 @@ class TeamConfig(CoverageConfig):
             values = _per_robot(key, value, n)
             object.__setattr__(self, key, value if _is_number(value) else values)
         check_choice("sharing", self.sharing, set(SHARING))
+        if self.correlation is not None:
+            raise ValueError(
+                f"config key 'correlation' must be None for a team (its filter keeps independent cells), got {self.correlation!r}"
+            )
+        if self.field is not None and self.sharing != "global":
+            raise ValueError(
+                f"config key 'field' {self.field!r} needs sharing='global' (one shared estimate), got sharing={self.sharing!r}"
+            )
         r = self.comm_radius
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 0:
             raise ValueError(f"config key 'comm_radius' must be a number >= 0 (inf allowed), got {r!r}")

@@ -34,6 +34,13 @@ class ClarityCoverageTeamEnv(ModelEnv):
     :mod:`clarity_gym.envs.team.model`). Default starts: spread along ``y = 0.2`` (x = 0.2, 0.4, 0.6, 0.8).
     With one robot the env is ``ClarityCoverage-v0`` step for step.
 
+    The coverage task's decay maps (``Q`` a number, an ``(nx, ny)`` map or ``"hotspots"``, drawn per
+    episode), ``split`` and, with ``sharing="global"``, its ``field`` (the true quantity and the per-cell
+    Kalman estimate beside the shared map; each cell the robots' windows cover takes one measurement per
+    step with the fused rate, ``info["rmse"]``) apply to the team's map. ``sharing="range"`` with a
+    ``field``, and ``correlation``, raise ``ValueError``. With one robot and a field, the truth, estimate
+    and rmse are also ``ClarityCoverage-v0``'s.
+
     ## Action space
     ``Box(-1, 1, (n_robots, 2), float32)``: every robot's velocity as a fraction of its ``max_speed``
     (limited to it; Dubins: ``(n_robots, 1)`` turn rates). Out-of-box actions are clipped; an action of
@@ -45,21 +52,24 @@ class ClarityCoverageTeamEnv(ModelEnv):
     | `state`   | `Box((n_robots * n,))`               | robot states, robot by robot (`n = 2`; Dubins 3) |
     | `clarity` | `Box(0, 1, (nx * ny,))`; `"range"`: `(n_robots * nx * ny,)` | the map (each robot's map) flattened |
     | `target`  | `Box(0, 1, (nx * ny,))`              | target clarity q_T                             |
+    | `decay`, `estimate` | `Box((nx * ny,))`          | with ``obs_keys``: the team's ``Q`` map, the field's estimate |
 
     ``obs_type="ego"``: every robot's own observation (below), concatenated robot by robot.
 
     ## Per-robot observation (PettingZoo env, robot-rows vector env)
     ``"ego"``: the coverage task's ego view of the robot on the map it holds (``position``,
-    ``local_deficit``, ``global_deficit``, ``global_target``) and ``others``: the other robots' offsets
-    ``2 (p_j - p_i) / (high - low)``, nearest first. ``"dict"``: ``state`` (own), ``others`` (the other
-    robots' states, in robot order), ``clarity`` (the map it holds), ``target``.
+    ``local_deficit``, ``global_deficit``, ``global_target``, with ``obs_keys`` ``global_decay`` and
+    ``global_estimate``) and ``others``: the other robots' offsets ``2 (p_j - p_i) / (high - low)``,
+    nearest first. ``"dict"``: ``state`` (own), ``others`` (the other robots' states, in robot order),
+    ``clarity`` (the map it holds), ``target`` and the ``obs_keys`` maps (the team's).
 
     ## Reward
     Cooperative: the per-step decrease of the team's mean clarity deficit ``D = mean_p max(q_T - q, 0)``
     (``"range"``: of the robots' cell-wise maximum map). ``info`` holds the coverage metrics
     (``mean_deficit``, ``mean_error``, ``fraction_at_target``, ``t``), ``rewards``, ``sensing_gain``
     (per robot: the deficit its sensing removed this step, cells seen by several robots shared by their
-    rates), ``collisions`` (pairs closer than ``min_separation`` this step) and ``collisions_total``.
+    rates), ``collisions`` (pairs closer than ``min_separation`` this step), ``collisions_total`` and,
+    with a field, ``rmse`` (the estimate's root-mean-square error over the cells).
 
     ## Episode end
     Terminates when every cell meets its target (``terminate_at_target``) or, with ``min_separation`` set
@@ -69,7 +79,7 @@ class ClarityCoverageTeamEnv(ModelEnv):
     ``gym.make("ClarityCoverageTeam-v0", render_mode=None, **config)`` with any field of
     :class:`~clarity_gym.envs.team.config.TeamConfig`; ``reset(options={...})`` changes fields from that
     reset on (except the space keys: ``n_robots``, ``sharing``, ``grid_shape``, ``bounds``, ``dynamics``,
-    ``obs_type``, ``ego_pool``). Unknown keys and invalid values raise ``ValueError`` naming them.
+    ``obs_type``, ``ego_pool``, ``obs_keys``). Unknown keys and invalid values raise ``ValueError`` naming them.
 
     ## Vector envs
     ``gym.make_vec(id, num_envs=N, **config)``: :class:`ClarityCoverageTeamVectorEnv`, ``N`` teams in one
@@ -112,7 +122,8 @@ class ClarityCoverageTeamVectorEnv(ModelVectorEnv):
 
     Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.base.ModelVectorEnv`.
     ``dtype``: the maps' float type, ``"float32"`` (default) or ``"float64"`` (bitwise parity with single
-    envs); numpy only. ``env_configs``: per-env ``start``, ``heading``, ``target``, ``target_kwargs``, ``q0``.
+    envs); numpy only. ``env_configs``: per-env ``start``, ``heading``, ``target``, ``target_kwargs``, ``q0``,
+    ``split``.
     """
 
     env_cls = ClarityCoverageTeamEnv

@@ -17,6 +17,19 @@ count twice what they share from earlier merges. As the exact step is increasing
 ``gamma``, every robot's map stays at or below the global (centralised) map, which it equals when the team
 stays connected. Robots out of range keep independent maps. The team's metrics and reward are those of
 the cell-wise maximum over the robots' maps (what a station collecting them would hold by the same rule).
+
+Decay. ``Q`` is a number, an ``(nx, ny)`` map or ``"hotspots"`` (a map drawn per episode at reset, after
+the target, kept in :attr:`TeamState.Q`); every map of a team (each robot's, with ``"range"``) decays by
+the team's ``Q(p)`` in eq. clarity_dynamics.
+
+Field (``field=``, ``sharing="global"`` only). The shared map carries the coverage task's truth ``m`` and
+per-cell Kalman estimate ``mu`` (:mod:`clarity_gym.envs.coverage.field`). Independent measurements with
+information rates ``gamma_i`` are, for the estimate, one measurement of rate ``sum_i gamma_i``; so every
+cell of the robots' sensing windows takes one measurement per step with the fused rate ``gamma(p)`` (eq.
+clarity_dynamics), its information ``g`` from the exact split of the step
+(:func:`~clarity_gym.field.kalman.split_parameters`), and the filter's variance stays ``1/q - 1``. The
+noise is drawn from the team's generator, one normal per window cell in cell order (a cell of no
+robot's footprint keeps its mean): one robot draws exactly what ``ClarityCoverage-v0`` draws.
 """
 
 from __future__ import annotations
@@ -30,10 +43,13 @@ import numpy as np
 from gymnasium import spaces
 
 from ...clarity import clarity_decay
-from ...grid import fuse_clarity_map
+from ...config import split_seed
+from ...grid import fuse_clarity_map, sensor_windows
 from ..base import BatchState
+from ..coverage.field import STREAM_BYTES, FieldPart, rmse
+from ..coverage.generator import make_decay
 from ..coverage.model import CoverageModel, config_groups, coverage_metrics, reset_targets
-from ..coverage.observations import EgoObservation
+from ..coverage.observations import OBS_KEYS, EgoObservation
 from .config import TeamConfig
 
 __all__ = ["TeamModel", "TeamState", "robot_names"]
@@ -48,7 +64,8 @@ def robot_names(n: int) -> list[str]:
 class TeamState(BatchState):
     """Batched team state: robot states ``x (B, N, n)``, the map ``q (B, nx, ny)`` (``sharing="range"``:
     one per robot, ``(B, N, nx, ny)``), target ``(B, nx, ny)``, step counters, the team's mean deficit and
-    collision count ``(B,)``."""
+    collision count ``(B,)``; the optional parts as in
+    :class:`~clarity_gym.envs.coverage.model.CoverageState`."""
 
     x: np.ndarray
     q: np.ndarray
@@ -56,6 +73,12 @@ class TeamState(BatchState):
     step: np.ndarray
     deficit: np.ndarray
     collisions: np.ndarray
+    Q: np.ndarray | None = None  #: per-team decay maps ``(B, nx, ny)`` when ``Q`` is a generator, else None
+    m: np.ndarray | None = None  #: the true field ``(B, nx, ny)`` (float64), with a ``field``
+    mu: np.ndarray | None = None  #: the filter's estimate of it ``(B, nx, ny)`` (float64)
+    t0: np.ndarray | None = None  #: the episode's start time in the field's record ``(B,)`` (``"data"``)
+    m_scale: np.ndarray | None = None  #: the field's standard deviation per team ``(B,)``
+    streams: np.ndarray | None = None  #: each team's noise stream for the truth, with a ``field``
 
 
 class TeamModel:
@@ -79,6 +102,8 @@ class TeamModel:
         self.groups = []
         for cfg, robots in config.robot_groups():
             idx = slice(robots[0], robots[-1] + 1) if robots == tuple(range(robots[0], robots[-1] + 1)) else np.array(robots)
+            if cfg.field is not None:  # a robot's model only drives and senses: the team keeps the one field
+                cfg = dataclasses.replace(cfg, field=None, field_kwargs={}, obs_keys=tuple(k for k in cfg.obs_keys if k != "estimate"))
             self.groups.append((CoverageModel(cfg, dtype=dt), idx, np.array(robots)))
         first = self.groups[0][0]
         self.grid = first.grid
@@ -91,7 +116,10 @@ class TeamModel:
         self._cells = self.grid.shape[0] * self.grid.shape[1]
         # Every robot's ego view has one layout: the window of the team's widest footprint.
         radius = max(config.robot_values("footprint_radius"))
-        self.ego_model = CoverageModel(dataclasses.replace(first.config, obs_type="ego", footprint_radius=radius), dtype=dt)
+        ego = dataclasses.replace(config.robot_config(0), obs_type="ego", footprint_radius=radius)
+        self.ego_model = CoverageModel(ego, dtype=dt)
+        self._Q = None if isinstance(config.Q, str) else config.Q  #: a number or an (nx, ny) map; None: drawn
+        self.field = None if config.field is None else FieldPart(self)
 
     # -- spaces ---------------------------------------------------------------------------------
     def robot_action_space(self) -> spaces.Box:
@@ -115,6 +143,7 @@ class TeamModel:
             parts["others"] = spaces.Box(np.tile(lo, N - 1), np.tile(hi, N - 1), dtype=np.float32)
         parts["clarity"] = spaces.Box(0.0, 1.0, cells, np.float32)
         parts["target"] = spaces.Box(0.0, 1.0, cells, np.float32)
+        parts.update({k: spaces.Box(*OBS_KEYS[k], cells, np.float32) for k in self.config.obs_keys})
         return spaces.Dict(parts)
 
     def observation_space(self) -> spaces.Dict:
@@ -129,6 +158,7 @@ class TeamModel:
                 "state": spaces.Box(self._obs_low, self._obs_high, dtype=np.float32),
                 "clarity": spaces.Box(0.0, 1.0, (maps,), np.float32),
                 "target": spaces.Box(0.0, 1.0, (self._cells,), np.float32),
+                **{k: spaces.Box(*OBS_KEYS[k], (self._cells,), np.float32) for k in self.config.obs_keys},
             }
         )
 
@@ -139,16 +169,25 @@ class TeamModel:
 
     def reset_many(self, rngs, configs=None) -> TeamState:
         """One initial state per generator; row ``i`` equals ``reset(rngs[i], 1)`` under ``configs[i]``
-        (configs may differ from :attr:`config` only in the reset keys). A random start draws the
-        ``(N, 2)`` positions from the row's generator, then a random target is drawn, as in the coverage
-        task (so one robot draws what ``ClarityCoverage-v0`` draws)."""
+        (configs may differ from :attr:`config` only in the reset keys). Each row draws, from its
+        generator, as the coverage task does (so one robot draws what ``ClarityCoverage-v0`` draws): a
+        random start's ``(N, 2)`` positions, a random target, a drawn decay map, the field's truth and
+        noise stream; with a ``split``, all of them from a generator seeded by an episode seed of the
+        split's range (:func:`clarity_gym.config.split_seed`)."""
         B, N = len(rngs), self.n_robots
         configs = [self.config] * B if configs is None else list(configs)
         if len(configs) != B:
             raise ValueError(f"reset_many needs one config per generator, got {len(configs)} for {B}")
+        if any(cfg.split is not None for cfg in configs):  # a split row draws its instance from an episode seed
+            rngs = [np.random.default_rng(int(split_seed(rngs[i], c.split)[0])) if c.split else rngs[i] for i, c in enumerate(configs)]
         x = np.zeros((B, N, self.state_dim))
-        q_target = np.empty((B, *self.grid.shape), self.dtype)
+        shape = (B, *self.grid.shape)
+        q_target = np.empty(shape, self.dtype)
         q0 = np.empty(B)
+        Q = np.empty(shape) if isinstance(self.config.Q, str) else None
+        field = self.field is not None
+        m, mu, t0, scale = (np.empty(shape), np.empty(shape), np.zeros(B), np.zeros(B)) if field else (None,) * 4
+        streams = np.empty((B, STREAM_BYTES), np.uint8) if field else None
         for cfg, rows in config_groups(configs, self.config):
             starts = cfg.robot_starts
             if starts == "random":
@@ -160,12 +199,26 @@ class TeamModel:
                 x[rows, :, 2] = cfg.heading
             q_target[rows] = reset_targets(cfg, self.grid, rngs, rows)
             q0[rows] = cfg.q0
-        shape = (B, N, *self.grid.shape) if self.config.sharing == "range" else (B, *self.grid.shape)
+            if Q is not None:
+                for i in rows:
+                    Q[i] = make_decay(cfg.Q, self.grid, rngs[i], **cfg.Q_kwargs)
+            if field:
+                self.field.reset_rows(cfg, rngs, rows, m, mu, t0, scale, None, streams)
+        shape = (B, N, *self.grid.shape) if self.config.sharing == "range" else shape
         q = np.empty(shape, self.dtype)
         q[...] = q0.reshape(-1, *(1,) * (len(shape) - 1))
         deficit = coverage_metrics(self.team_map(q), q_target, None)["mean_deficit"]
         zeros = np.zeros(B, dtype=np.int64)
-        return TeamState(x, q, q_target, zeros, deficit, zeros.copy())
+        return TeamState(x, q, q_target, zeros, deficit, zeros.copy(), Q, m, mu, t0, scale, streams)
+
+    def decay(self, state: TeamState):
+        """The decay ``Q`` of every cell of the teams' maps: ``state.Q`` (drawn maps ``(B, nx, ny)``), the
+        config's map broadcast to the batch, or its number."""
+        if getattr(state, "Q", None) is not None:
+            return state.Q
+        if isinstance(self._Q, np.ndarray):
+            return np.broadcast_to(self._Q, (len(state.x), *self.grid.shape))
+        return self._Q
 
     def control(self, action) -> np.ndarray:
         """Normalised joint action ``(B, N, m)`` to physical controls, robot by robot (each robot's
@@ -182,12 +235,19 @@ class TeamModel:
         positions are kept inside the domain. Reward: ``D_t - D_{t+1}``, the decrease of the team's mean
         clarity deficit. ``metrics["sensing_gain"]["robot_i"]``: the part of the deficit robot ``i``'s
         sensing removed this step (beyond pure decay; a cell seen by several robots is shared by their
-        rates); ``collisions``: robot pairs closer than ``min_separation`` after the move. The step
-        draws no noise (``rngs`` is not read).
+        rates); ``collisions``: robot pairs closer than ``min_separation`` after the move. Without a
+        ``field`` the step draws no noise (``rngs`` is not read); with one, team ``i``'s measurement noise
+        comes from ``rngs[i]`` (see the module) and ``metrics["rmse"]`` is the estimate's error.
         """
         cfg, N = self.config, self.n_robots
         x = state.x
-        q, gain = self._sense(state.q, state.q_target, x)
+        Q = self.decay(state)
+        q, gain, cells = self._sense(state.q, state.q_target, x, Q)
+        field = None
+        if self.field is not None:
+            if rngs is None:
+                raise ValueError("a team with a field draws measurement noise: step(state, action, rngs) needs rngs")
+            field = self.field.step_cells(state, q, *cells, Q, rngs)
         x_new = np.empty_like(x)
         for model, idx, _ in self.groups:
             xi = model.dynamics.step(x[:, idx], model.control(action[:, idx]), cfg.dt)
@@ -206,7 +266,11 @@ class TeamModel:
         metrics["collisions"] = hits
         metrics["collisions_total"] = collisions
         metrics["sensing_gain"] = {name: gain[:, i] for i, name in enumerate(robot_names(N))}
-        new = TeamState(x_new, q, state.q_target, step, deficit, collisions)
+        if field is None:
+            new = TeamState(x_new, q, state.q_target, step, deficit, collisions, state.Q)
+        else:
+            metrics["rmse"] = rmse(field[0], field[1])
+            new = TeamState(x_new, q, state.q_target, step, deficit, collisions, state.Q, field[0], field[1], state.t0, state.m_scale, field[4])
         return new, reward, terminated, truncated, metrics
 
     def metrics(self, state: TeamState) -> dict:
@@ -216,6 +280,8 @@ class TeamModel:
         m["collisions"] = np.zeros(B, dtype=np.int64)
         m["collisions_total"] = state.collisions
         m["sensing_gain"] = {name: np.zeros(B) for name in robot_names(self.n_robots)}
+        if state.m is not None:
+            m["rmse"] = rmse(state.m, state.mu)
         return m
 
     def team_map(self, q):
@@ -232,11 +298,17 @@ class TeamModel:
             A = np.matmul(A.astype(np.float32), A.astype(np.float32)) > 0
         return A
 
-    def _sense(self, q, q_target, x):
-        """One exact, fused clarity step of the map(s) from the robots at ``x``; and ``(B, N)`` gains."""
+    def _sense(self, q, q_target, x, Q):
+        """One exact, fused clarity step of the map(s) from the robots at ``x`` with the teams' decay ``Q``
+        (a number or ``(B, nx, ny)``); ``(B, N)`` gains; and, with a field, the measured cells
+        ``(rows, idx, gamma)`` of :meth:`FieldPart.step_cells` (else None)."""
         cfg, N = self.config, self.n_robots
         B = len(x)
         sensing, who, team = [], [], []
+        maps_Q = Q  # the decay of every map: a number, or the team's map (repeated per robot for "range")
+        if np.ndim(Q):
+            Q = np.ascontiguousarray(Q)
+            maps_Q = np.repeat(Q, N, axis=0) if cfg.sharing == "range" else Q
         if cfg.sharing == "range":
             A = self.links(x)
             q = _merge_by_max(q, A)
@@ -256,21 +328,40 @@ class TeamModel:
                 who.append(np.tile(robots, B))
                 team.append(sensing[-1][2])
             own = [None] * len(self.groups)
-        out, seen = fuse_clarity_map(maps, cfg.Q, sensing, self.grid, cfg.dt, return_seen=True)
+        out, seen = fuse_clarity_map(maps, maps_Q, sensing, self.grid, cfg.dt, return_seen=True)
+        cells = None if self.field is None else self._measured_cells(sensing, seen)
         gain = np.zeros((B, N))
         flat_q, flat_out, flat_t = maps.reshape(-1), out.reshape(-1), q_target.reshape(-1)
+        flat_Q = Q.reshape(-1) if np.ndim(Q) else None
         for (_, _, rows), (k, idx, g, total), robot, tm, mine in zip(sensing, seen, who, team, own):
             robot, tm, rows = robot[k], tm[k], rows[k]  # per seen cell: its robot, team and map
             if mine is not None:  # range: a robot's gain is counted on its own map
                 keep = mine[k]
                 robot, tm, rows, idx, g, total = robot[keep], tm[keep], rows[keep], idx[keep], g[keep], total[keep]
-            qt = flat_t[idx - (rows - tm) * self._cells]  # the same cell of the team's target
-            before = np.maximum(qt - clarity_decay(flat_q[idx], cfg.Q, cfg.dt), 0.0)
+            at = idx - (rows - tm) * self._cells  # the same cell of the team's target and decay
+            qt = flat_t[at]
+            before = np.maximum(qt - clarity_decay(flat_q[idx], Q if flat_Q is None else flat_Q[at], cfg.dt), 0.0)
             after = np.maximum(qt - flat_out[idx], 0.0)
             share = (g / total) * (before - after)  # the robot's share of the cell's rate (total >= g > 0)
             gain += np.bincount(tm * N + robot, weights=share, minlength=B * N).reshape(B, N)
         gain /= self._cells
-        return out.reshape(q.shape), gain
+        return out.reshape(q.shape), gain, cells
+
+    def _measured_cells(self, sensing, seen):
+        """``(rows, idx, gamma)``: every cell of the robots' sensing windows on the shared maps, once, in
+        row then cell order (team, flat cell index ``ix * ny + iy``), with its fused rate (0 where no
+        footprint reaches). One robot's cells are its window in the order ``update_clarity_map`` reads it."""
+        nx, ny = self.grid.shape
+        windows = []
+        for xk, sensor, rows in sensing:
+            if len(xk):
+                r, c, _ = sensor_windows(self.grid, sensor.reach, xk[:, :2])
+                windows.append(((rows[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).ravel())
+        flat = np.unique(np.concatenate(windows))
+        gamma = np.zeros(len(flat))
+        for _, idx, _, total in seen:  # every seen cell lies in its robot's window
+            gamma[np.searchsorted(flat, idx)] = total
+        return flat // self._cells, flat % self._cells, gamma
 
     def _collisions(self, x) -> np.ndarray:
         """Per team, the robot pairs closer than ``min_separation`` (0 without a separation)."""
@@ -289,16 +380,24 @@ class TeamModel:
         ``"ego"``: the coverage task's ego view (:class:`~clarity_gym.envs.coverage.observations.EgoObservation`)
         of the robot on the map it holds, and ``others``: the other robots' positions relative to it
         (``2 (p_j - p_i) / (high - low)``), nearest first. ``"dict"``: its state, the others' states (in
-        robot order), the map it holds and the target.
+        robot order), the map it holds and the target. With ``obs_keys``, the team's ``decay`` and
+        ``estimate`` maps (the same for every robot): ``"dict"`` flat, ``"ego"`` pooled (``global_decay``,
+        ``global_estimate``).
         """
         B, N, n = state.x.shape
         x = np.asarray(state.x)
         maps = state.q if self.config.sharing == "range" else np.broadcast_to(state.q[:, None], (B, N, *self.grid.shape))
         if self.config.obs_type == "ego":
+
+            def per_robot(a):  # a team's map (B, nx, ny) as every robot's (B * N, nx, ny)
+                return None if a is None else np.broadcast_to(a[:, None], maps.shape).reshape(B * N, *self.grid.shape)
+
             flat = SimpleNamespace(
                 x=x.reshape(B * N, n),
                 q=maps.reshape(B * N, *self.grid.shape),
-                q_target=np.broadcast_to(state.q_target[:, None], maps.shape).reshape(B * N, *self.grid.shape),
+                q_target=per_robot(state.q_target),
+                Q=per_robot(getattr(state, "Q", None)),  # None: the ego model's own (the config's) Q
+                mu=per_robot(getattr(state, "mu", None)),
             )
             out = {k: v.reshape(B, N, -1) for k, v in EgoObservation.observe(self.ego_model, flat).items()}
             if N > 1:
@@ -312,6 +411,19 @@ class TeamModel:
             out["others"] = others.reshape(B, N, -1)
         out["clarity"] = maps.reshape(B, N, -1).astype(np.float32)
         out["target"] = np.broadcast_to(state.q_target.reshape(B, 1, -1), (B, N, self._cells)).astype(np.float32)
+        for k, v in self._extra_maps(state).items():
+            out[k] = np.repeat(v[:, None], N, axis=1)
+        return out
+
+    def _extra_maps(self, state) -> dict:
+        """The ``obs_keys`` maps of the teams, ``{key: (B, nx * ny)}`` float32 (C order)."""
+        B = len(state.x)
+        out = {}
+        for k in self.config.obs_keys:
+            v = self.decay(state) if k == "decay" else getattr(state, "mu", None)
+            if v is None:
+                raise ValueError(f"observation key {k!r} needs the state's {'Q' if k == 'decay' else 'mu'}")
+            out[k] = np.broadcast_to(v, (B, *self.grid.shape)).reshape(B, -1).astype(np.float32)
         return out
 
     def _relative_positions(self, x) -> np.ndarray:
@@ -347,6 +459,7 @@ class TeamModel:
             "state": s,
             "clarity": state.q.reshape(B, -1).astype(np.float32),
             "target": state.q_target.reshape(B, -1).astype(np.float32),
+            **self._extra_maps(state),
         }
 
 
