@@ -180,3 +180,35 @@ def test_split_draws_instances_from_disjoint_seed_ranges():
     assert not set(seen["train"]) & set(seen["test"])
     env = gym.make("ClarityCoverage-v0", split="test", **kw)
     assert [env.reset(seed=s)[0]["decay"].tobytes() for s in range(5)] == seen["test"]
+
+
+def test_correlated_filter_at_zero_length_scale_is_the_independent_model():
+    """correlation="gp" with length_scale 0 keeps a diagonal covariance: the clarity map is the exact
+    per-cell clarity step of the independent model (the same trajectory, to rounding)."""
+    kw = dict(grid_shape=(16, 16), field="brownian", Q=0.2, R=0.05, horizon=3.0, terminate_at_target=False)
+    a = gym.make("ClarityCoverage-v0", correlation="gp", length_scale=0.0, **kw)
+    b = gym.make("ClarityCoverage-v0", **kw)
+    a.reset(seed=0)
+    b.reset(seed=0)
+    for k in range(30):
+        act = np.array([np.cos(k / 5), np.sin(k / 5)], np.float32)
+        a.step(act)
+        b.step(act)
+    np.testing.assert_allclose(a.unwrapped.state.q, b.unwrapped.state.q, rtol=1e-12, atol=0)
+    assert a.unwrapped.state.S.shape == (1, 256)  # the diagonal form
+
+
+def test_correlated_field_is_calibrated_and_informs_neighbours():
+    """With correlation the squared error still matches the marginal variance 1/q - 1, and a measurement
+    raises the clarity of cells outside the footprint (which the independent model leaves decaying)."""
+    cfg = dict(SMALL, grid_shape=(8, 8), Q=0.3, field="brownian", correlation="gp", length_scale=0.25)
+    model = CoverageModel(CoverageConfig(**cfg))
+    last = _run(model, rows=300, steps=20)[-1]
+    P = 1.0 / last.q - 1.0
+    assert abs(((last.m - last.mu) ** 2 / P).mean() - 1.0) < 0.06
+    one = CoverageModel(CoverageConfig(**dict(cfg, start=(0.1, 0.1))))
+    s = one.reset(np.random.default_rng(0))
+    s, *_ = one.step(s, np.zeros((1, 2)), [np.random.default_rng(1)])
+    far = (one.grid.centers()[..., 0] > 0.4) & (one.grid.centers()[..., 1] < 0.3)  # beyond the footprint
+    decayed = clarity_step(0.1, 0.0, 0.3, cfg["dt"] if "dt" in cfg else 0.1)
+    assert np.all(s.q[0][far] > decayed)

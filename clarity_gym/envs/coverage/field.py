@@ -190,6 +190,12 @@ class FieldPart:
 
             self.filter = CorrelatedFilter(self.grid, cfg.length_scale, cfg.nu)
 
+    def empty_covariance(self, B: int) -> np.ndarray:
+        """Room for the correlated filter's covariances of ``B`` envs: ``(B, n, n)``, or the diagonal
+        ``(B, n)`` at zero length scale."""
+        n = self.grid.shape[0] * self.grid.shape[1]
+        return np.empty((B, n) if self.filter.diagonal else (B, n, n))
+
     def truth(self, cfg):
         t = self._truths.get(id(cfg))
         if t is None:
@@ -239,7 +245,8 @@ class FieldPart:
         _, g = split_parameters(gcells, np.take_along_axis(Qc, idx, 1) if np.ndim(Q) else Q, dt)
         # mid_var is 0 here: correlated truths draw the middle of the step themselves
         z = measure(np.take_along_axis(m_mid.reshape(B, -1), idx, 1), g, row_normals(rngs, idx.shape[1], B))
-        mu, S = self.filter.step(state.mu.reshape(B, -1), state.S, Qc, gcells, idx, z, dt)
+        # the covariance is stepped in place (a dense copy per step would cost as much as the update)
+        mu, S = self.filter.step(state.mu.reshape(B, -1).copy(), state.S, Qc, gcells, idx, z, dt)
         return m_end, mu.reshape(state.mu.shape), S, self.filter.clarity(S).astype(q_new.dtype), streams
 
     def step_cells(self, state, q_new, rows, idx, gamma, Q, rngs):
@@ -308,7 +315,11 @@ def _flat_window(grid, win, gamma):
     else:
         rows, cols = wi[:, :, 0], wj[:, 0, :]
     idx = (rows[:, :, None] * ny + cols[:, None, :]).reshape(B, -1)
-    return idx, gamma.reshape(B, -1)
+    gamma = gamma.reshape(B, -1)
+    # keep the sensed cells only (rows padded to a common count with unsensed ones, gamma = 0)
+    k = int((gamma > 0).sum(1).max()) if gamma.size else 0
+    order = np.argsort(~(gamma > 0), axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(idx, order, 1), np.take_along_axis(gamma, order, 1)
 
 
 def rmse(m, mu):

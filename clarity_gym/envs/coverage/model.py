@@ -135,7 +135,7 @@ class CoverageModel:
         field = self.field is not None
         m, mu, t0, scale = (np.empty(shape), np.empty(shape), np.zeros(B), np.zeros(B)) if field else (None,) * 4
         streams = np.empty((B, STREAM_BYTES), np.uint8) if field else None
-        S = np.empty((B, shape[1] * shape[2], shape[1] * shape[2])) if field and cfg0.correlation else None
+        S = self.field.empty_covariance(B) if field and cfg0.correlation else None
         for cfg, rows in config_groups(configs, self.config):
             if cfg.start == "random":
                 for i in rows:
