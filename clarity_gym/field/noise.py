@@ -45,4 +45,4 @@ def stream_normals(states: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         g.set_state(torch.from_numpy(states[i]))
         out[i].normal_(generator=g)
         new[i] = g.get_state().numpy()
-    return out.numpy().astype(np.float64), new
+    return out.numpy(), new

@@ -326,4 +326,4 @@ def rmse(m, mu):
     """Root-mean-square error of the estimate over the cells of each map ``(B, nx, ny)``."""
     d = np.subtract(m, mu).reshape(len(m), -1)
     np.square(d, out=d)
-    return np.sqrt(d.sum(1) / d.shape[1])  # row by row: a batch row equals its single env bitwise
+    return np.sqrt(d.sum(1, dtype=np.float64) / d.shape[1])  # row by row: a batch row equals its single env bitwise

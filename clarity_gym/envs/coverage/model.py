@@ -34,8 +34,8 @@ class CoverageState(BatchState):
     step: np.ndarray
     deficit: np.ndarray  #: mean clarity deficit of each map, cached for the reward
     Q: np.ndarray | None = None  #: per-env decay maps ``(B, nx, ny)`` when ``Q`` is a generator, else None
-    m: np.ndarray | None = None  #: the true field ``(B, nx, ny)`` (float64), with a ``field``
-    mu: np.ndarray | None = None  #: the filter's estimate of it ``(B, nx, ny)`` (float64)
+    m: np.ndarray | None = None  #: the true field ``(B, nx, ny)`` (the maps' dtype), with a ``field``
+    mu: np.ndarray | None = None  #: the filter's estimate of it ``(B, nx, ny)`` (the maps' dtype)
     t0: np.ndarray | None = None  #: the episode's start time in the field's record ``(B,)`` (``"data"``)
     m_scale: np.ndarray | None = None  #: the field's standard deviation per env ``(B,)``
     S: np.ndarray | None = None  #: the joint covariance ``(B, n, n)`` of ``correlation="gp"``
@@ -133,7 +133,8 @@ class CoverageModel:
         cfg0 = self.config
         Q = np.empty(shape) if isinstance(cfg0.Q, str) else None
         field = self.field is not None
-        m, mu, t0, scale = (np.empty(shape), np.empty(shape), np.zeros(B), np.zeros(B)) if field else (None,) * 4
+        fd = self._np_dtype  # the truth and estimate in the maps' dtype
+        m, mu, t0, scale = (np.empty(shape, fd), np.empty(shape, fd), np.zeros(B), np.zeros(B)) if field else (None,) * 4
         streams = np.empty((B, STREAM_BYTES), np.uint8) if field else None
         S = self.field.empty_covariance(B) if field and cfg0.correlation else None
         for cfg, rows in config_groups(configs, self.config):
