@@ -7,6 +7,7 @@ import csv
 import numpy as np
 import pytest
 
+import clarity_gym
 from agents import POLICIES, Policy, policy_factories, register_policy
 from agents.options import parse_assignments, split_policy_specs
 from clarity_gym.cli import main
@@ -242,3 +243,15 @@ def test_relative_change_carries_the_baselines_spread():
         fixed_cover += abs(rel / 100 - true) <= mean_ci(a - b)[1] / b.mean()
     assert 0.91 <= cover / reps <= 0.99
     assert fixed_cover / reps < 0.8
+
+
+def test_evaluate_defaults_to_the_tasks_own_baselines():
+    from agents import POLICIES
+    from clarity_gym.commands.evaluate import default_policies
+
+    assert default_policies("ClarityCoverage-v0") == default_policies("ClarityFieldDecay-v0") == "greedy,ergodic-uniform,ergodic-clarity"
+    assert default_policies("ClarityCoverageTeamDecay-v0").split(",")[0] == "team-greedy"
+    assert default_policies("ClarityLanding-v0") == "landing-nominal,cbf-qp"
+    assert default_policies("ClarityPerceiveDubins-v0") == "hjb,fly-and-stay"
+    for env_id in clarity_gym.ENV_IDS:
+        assert all(spec in POLICIES for spec in default_policies(env_id).split(","))

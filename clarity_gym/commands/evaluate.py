@@ -8,6 +8,27 @@ import sys
 from pathlib import Path
 
 DEFAULT_POLICIES = "greedy,ergodic-uniform,ergodic-clarity"
+#: The baselines ``--policies`` defaults to, by the task of the env id (its entry point's package).
+TASK_POLICIES = {
+    "coverage": DEFAULT_POLICIES,
+    "team": "team-greedy,team-ergodic-uniform,team-ergodic-clarity,team-lloyd",
+    "landing": "landing-nominal,cbf-qp",
+    "perceive": "hjb,fly-and-stay",
+}
+
+
+def default_policies(env_id: str) -> str:
+    """The baselines of ``env_id``'s task (:data:`TASK_POLICIES`); the coverage ones for an unknown id."""
+    import gymnasium as gym
+
+    try:
+        entry = str(gym.spec(env_id).entry_point)
+    except gym.error.Error:
+        return DEFAULT_POLICIES
+    for task, specs in TASK_POLICIES.items():
+        if f".envs.{task}." in entry:
+            return specs
+    return DEFAULT_POLICIES
 
 
 def add_parser(sub):
@@ -21,9 +42,11 @@ def add_parser(sub):
     p.add_argument("--env", default="ClarityCoverage-v0", help="env id (default: %(default)s)")
     p.add_argument(
         "--policies",
-        default=DEFAULT_POLICIES,
+        default=None,
         help="comma-separated policy specs 'name' or 'name:key=value,...' of agents.POLICIES "
-        "(default: %(default)s)",
+        f"(default: the task's baselines: {DEFAULT_POLICIES} for coverage, "
+        f"{TASK_POLICIES['team']} for teams, {TASK_POLICIES['landing']} for landing, "
+        f"{TASK_POLICIES['perceive']} for perceive)",
     )
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (default: %(default)s)")
     p.add_argument("--seed-start", type=int, default=0, help="first seed (default: %(default)s)")
@@ -103,6 +126,8 @@ def run(args) -> int:
 
     try:
         check_env_id(args.env)
+        if args.policies is None:
+            args.policies = default_policies(args.env)
         try:
             specs = split_policy_specs(args.policies)
         except ValueError:
