@@ -34,6 +34,7 @@ from ...clarity import variance_from_clarity
 from ...config import check_number
 from ...field.kalman import estimate_step, measure, split_parameters
 from ...field.noise import seed_streams, stream_normals
+from ...sensing import ConstantNoise, DiskFootprint
 from ..base import row_normals
 
 #: Bytes of one env's noise stream state (:func:`clarity_gym.field.noise.seed_streams`).
@@ -189,6 +190,28 @@ class FieldPart:
             from ...field.gp import CorrelatedFilter
 
             self.filter = CorrelatedFilter(self.grid, cfg.length_scale, cfg.nu)
+        # A disk sensor of constant noise has one rate in its footprint: with a scalar Q the split is two
+        # numbers, taken once (the same values split_parameters gives cell by cell).
+        self._split_levels = None
+        groups = getattr(model, "groups", None)  # a team: one sensor per group of equal robots
+        sensors = {model.sensor} if groups is None else {m.sensor for m, _, _ in groups}
+        sensor = sensors.pop() if len(sensors) == 1 else None
+        if isinstance(sensor, DiskFootprint) and isinstance(sensor.noise, ConstantNoise) and not cfg.varying_decay:
+            x0 = np.zeros((1, 3 if cfg.dynamics == "dubins" else 2))
+            rate = float(np.asarray(sensor.information_rate(x0, x0[:, :2])).reshape(-1)[0])  # at the centre
+            a_in, g_in = (float(v) for v in split_parameters(rate, float(cfg.Q), cfg.dt))
+            self._split_levels = (rate, a_in, g_in, float(split_parameters(0.0, float(cfg.Q), cfg.dt)[0]))
+
+    def split(self, gamma, Q, dt):
+        """``split_parameters(gamma, Q, dt)`` of the sensed window ``gamma``."""
+        lv = self._split_levels
+        if lv is None or dt != self.model.config.dt:
+            return split_parameters(gamma, Q, dt)
+        rate, a_in, g_in, a_out = lv
+        seen = gamma == rate
+        if not np.all(seen | (gamma == 0)):  # not the two levels after all
+            return split_parameters(gamma, Q, dt)
+        return np.where(seen, a_in, a_out), seen * g_in
 
     def empty_covariance(self, B: int) -> np.ndarray:
         """Room for the correlated filter's covariances of ``B`` envs: ``(B, n, n)``, or the diagonal
@@ -231,7 +254,7 @@ class FieldPart:
         if self.filter is None:
             maps = isinstance(Q, np.ndarray)
             mu = state.mu.copy()
-            a, g = split_parameters(gamma, Q[win] if maps else Q, dt)
+            a, g = self.split(gamma, Q[win] if maps else Q, dt)
             noise = row_normals(rngs, g[0].size, len(g)).reshape(g.shape)
             z = measure(m_mid[win], g, noise, mid_var[win] if isinstance(mid_var, np.ndarray) else mid_var)
             P = variance_from_clarity(state.q[win].astype(np.float64))
@@ -272,7 +295,7 @@ class FieldPart:
             m_at *= 0.5
         else:
             m_at = m_mid[cell]
-        a, g = split_parameters(np.asarray(gamma, dtype=np.float64), Q[cell] if np.ndim(Q) else Q, dt)
+        a, g = self.split(np.asarray(gamma, dtype=np.float64), Q[cell] if np.ndim(Q) else Q, dt)
         noise = np.empty(len(rows))
         order = np.argsort(rows, kind="stable")
         start = 0
