@@ -212,3 +212,23 @@ def test_correlated_field_is_calibrated_and_informs_neighbours():
     far = (one.grid.centers()[..., 0] > 0.4) & (one.grid.centers()[..., 1] < 0.3)  # beyond the footprint
     decayed = clarity_step(0.1, 0.0, 0.3, cfg["dt"] if "dt" in cfg else 0.1)
     assert np.all(s.q[0][far] > decayed)
+
+
+def test_committed_field_model_acts_in_the_baselines_dict_env():
+    """The committed PPO policy (trained on the ego observation with the decay map) runs in the
+    benchmark's dict env on the test split, through the same evaluation as the baselines."""
+    from pathlib import Path
+
+    from agents import policy_factories
+    from clarity_gym.evaluation import evaluate
+
+    path = Path(__file__).resolve().parents[1] / "agents" / "models" / "ppo_field_decay.safetensors"
+    specs = [f"ppo:{path}", "ergodic-clarity"]
+    result = evaluate("ClarityFieldDecay-v0", policy_factories(specs), seeds=[0, 1], env_kwargs={"split": "test"},
+                      max_steps=15, progress=False, metrics=["rmse"])
+    again = evaluate("ClarityFieldDecay-v0", policy_factories(specs[:1]), seeds=[0, 1], env_kwargs={"split": "test"},
+                     max_steps=15, progress=False, metrics=["rmse"])
+    first = [r for r in result.runs if r.policy == specs[0]]
+    assert len(first) == 2 and all(np.all(np.isfinite(r.metrics["rmse"])) for r in first)
+    for a, b in zip(first, again.runs):
+        np.testing.assert_array_equal(a.metrics["rmse"], b.metrics["rmse"])
