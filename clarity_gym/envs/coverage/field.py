@@ -189,7 +189,7 @@ class FieldPart:
         if cfg.correlation == "gp":
             from ...field.gp import CorrelatedFilter
 
-            self.filter = CorrelatedFilter(self.grid, cfg.length_scale, cfg.nu)
+            self.filter = CorrelatedFilter(self.grid, cfg.length_scale, cfg.nu, dtype=getattr(model, "_np_dtype", None))
         # A disk sensor of constant noise has one rate in its footprint: with a scalar Q the split is two
         # numbers, taken once (the same values split_parameters gives cell by cell).
         self._split_levels = None
@@ -217,7 +217,7 @@ class FieldPart:
         """Room for the correlated filter's covariances of ``B`` envs: ``(B, n, n)``, or the diagonal
         ``(B, n)`` at zero length scale."""
         n = self.grid.shape[0] * self.grid.shape[1]
-        return np.empty((B, n) if self.filter.diagonal else (B, n, n))
+        return np.empty((B, n) if self.filter.diagonal else (B, n, n), self.filter.dtype)
 
     def truth(self, cfg):
         t = self._truths.get(id(cfg))
@@ -268,6 +268,7 @@ class FieldPart:
         _, g = split_parameters(gcells, np.take_along_axis(Qc, idx, 1) if np.ndim(Q) else Q, dt)
         # mid_var is 0 here: correlated truths draw the middle of the step themselves
         z = measure(np.take_along_axis(m_mid.reshape(B, -1), idx, 1), g, row_normals(rngs, idx.shape[1], B))
+        z[g == 0] = 0.0  # padding entries: ignored by the filter, kept finite in its dtype
         # the covariance is stepped in place (a dense copy per step would cost as much as the update)
         mu, S = self.filter.step(state.mu.reshape(B, -1).copy(), state.S, Qc, gcells, idx, z, dt)
         return m_end, mu.reshape(state.mu.shape), S, self.filter.clarity(S).astype(q_new.dtype), streams
