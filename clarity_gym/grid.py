@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 import numbers
+import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
 from ._backend import arange_like, astype_like, namespace, to_index
-from .clarity import clarity_decay, clarity_step
+from .clarity import _F32_MAX, clarity_decay, clarity_step
 from .sensing import Sensor
 
 __all__ = [
@@ -221,35 +222,165 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
     With one robot per map and float64 maps this is :func:`update_clarity_map`, bitwise. ``Q``: a scalar
     or ``(M, nx, ny)``. Returns a new array of ``q``'s dtype.
 
+    The rates are added in float64: per entry of ``sensing`` robot by robot (in the order of ``x``), then
+    the entries' sums in their order. Only the robots whose window overlaps another's on the same map
+    have rates to add; every other robot's own rates are the fused ones.
+
     ``return_seen``: also return, per entry of ``sensing``, the cells its robots see as flat arrays
     ``(k, idx, gamma_k, gamma)``: the robot (row of ``x``), the cell's flat index into ``q``, the robot's
-    own rate there and the fused rate (a cell seen by several robots appears once per robot).
+    own rate there and the fused rate (a cell seen by several robots appears once per robot; ``gamma``
+    may be ``gamma_k`` itself where no other robot's window reaches).
     """
-    M = q.shape[0]
-    nx, ny = grid.shape
-    size = M * nx * ny
-    out = astype_like(clarity_decay(q, Q, dt), q)
-    parts = []
-    gamma = None  # the fused rate of every cell: each robot's rates added into it
-    for x, sensor, rows in sensing:
-        if len(x) == 0:
-            parts.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)))
+    cells = grid.shape[0] * grid.shape[1]
+    out = _decayed(q, Q, dt)
+    wins = [_window_rates(grid, x, sensor, rows, cells) if len(x) else None for x, sensor, rows in sensing]
+    crowded = _crowded(wins)
+    seen, sums = [], []  # per entry: (k, idx, g, total) of its seen cells; (entry, cells, rates, picks) to add
+    for i, w in enumerate(wins):
+        if w is None:
+            seen.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0)))
             continue
-        r, c, pts = sensor_windows(grid, sensor.reach, x[:, :2])
-        idx = ((np.asarray(rows)[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).ravel()
-        g = np.broadcast_to(sensor.information_rate(x[:, None, None, :], pts), (len(x), r.shape[1], c.shape[1])).ravel()
-        add = np.bincount(idx, weights=g, minlength=size)
-        gamma = add if gamma is None else gamma + add
-        sees = g > 0
-        k = np.flatnonzero(sees) // (r.shape[1] * c.shape[1]) if return_seen else None
-        parts.append((k, idx[sees], g[sees]))
-    if gamma is not None:
-        seen = np.concatenate([idx for _, idx, _ in parts])
-        Q_at = Q.reshape(-1)[seen] if getattr(Q, "ndim", 0) == q.ndim else Q
-        out.reshape(-1)[seen] = clarity_step(q.reshape(-1)[seen], gamma[seen], Q_at, dt)
+        idx, g = w[0], w[1]
+        pos = np.flatnonzero(g > 0)
+        k = pos // g.shape[1]
+        idx_s, g_s = idx.ravel()[pos], g.ravel()[pos]
+        seen.append((k, idx_s, g_s, g_s if g_s.dtype == np.float64 else g_s.astype(np.float64)))
+        c = None if crowded is None else crowded[i]
+        if c is not None and c.any():
+            sel = np.flatnonzero(c[k])  # the seen cells of the crowded robots
+            if g.min() >= 0:  # zero rates add nothing: the seen cells' rates are the terms (a NaN fails the test)
+                sums.append((i, idx_s[sel], g_s[sel], sel, None))
+            else:  # a NaN or negative rate adds where its robot does not see: every window cell
+                sums.append((i, idx[c].ravel(), g[c].ravel(), sel, (g[c] > 0).ravel()))
+    if sums:
+        for (i, _, _, sel, pick), fused in zip(sums, _summed_rates([s[1:3] for s in sums], q.size)):
+            k, idx_s, g_s, total = seen[i]
+            total = total.copy() if total is g_s else total
+            total[sel] = fused if pick is None else fused[pick]
+            seen[i] = (k, idx_s, g_s, total)
+    if any(len(s[1]) for s in seen):
+        at = seen[0][1] if len(seen) == 1 else np.concatenate([s[1] for s in seen])
+        rate = seen[0][3] if len(seen) == 1 else np.concatenate([s[3] for s in seen])
+        Q_at = Q.reshape(-1)[at] if getattr(Q, "ndim", 0) == q.ndim else Q
+        out.reshape(-1)[at] = clarity_step(q.reshape(-1)[at], rate, Q_at, dt)
     if not return_seen:
         return out
-    return out, [(k, idx, g, gamma[idx] if len(idx) else g) for k, idx, g in parts]
+    return out, seen
+
+
+def _decayed(q, Q, dt):
+    """``clarity_decay(q, Q, dt)`` in ``q``'s dtype, C-contiguous; for a scalar ``Q`` the same operations
+    in one buffer."""
+    k = Q * dt
+    scalar = type(k) is float or (isinstance(k, np.floating) and k.dtype.itemsize <= q.dtype.itemsize)
+    if scalar and k <= _F32_MAX and q.dtype.kind == "f" and q.flags.c_contiguous:
+        out = np.multiply(q, k)
+        out += 1.0
+        return np.divide(q, out, out=out)
+    return np.ascontiguousarray(astype_like(clarity_decay(q, Q, dt), q))
+
+
+def _window_rates(grid: Grid, x, sensor, rows, cells):
+    """For robots ``x (K, n)`` measuring maps ``rows``: the windows of :func:`sensor_windows` as flat cell
+    indices ``(K, wx * wy)`` into the maps, the sensor's rates there ``(K, wx * wy)`` (at the same cell
+    centres), and the windows' corners ``i0, j0 (K,)``, size ``wx, wy`` and ``rows``."""
+    nx, ny = grid.shape
+    wx, wy = grid.window(sensor.reach)
+    (x_lo, _), (y_lo, _) = grid.bounds
+    dx, dy = grid.cell_size
+    reach = sensor.reach
+    i0 = np.clip(to_index((x[:, 0] - reach - x_lo) / dx - 0.5), 0, nx - wx)
+    j0 = np.clip(to_index((x[:, 1] - reach - y_lo) / dy - 0.5), 0, ny - wy)
+    ax, ay = grid._axes
+    K = len(x)
+    pts = _scratch("pts", 2 * K * wx * wy).reshape(2, K, wx, wy)  # x and y planes: each read contiguously
+    pts[0] = ax[i0[:, None] + np.arange(wx)][:, :, None]
+    pts[1] = ay[j0[:, None] + np.arange(wy)][:, None, :]
+    g = sensor.information_rate(x[:, None, None, :], np.moveaxis(pts, 0, -1))
+    if np.may_share_memory(g, pts):  # the next window's points go into the same buffer
+        g = g.copy()
+    g = np.broadcast_to(g, (K, wx, wy)).reshape(K, wx * wy)
+    rows = np.asarray(rows)
+    corner = rows.astype(np.int64) * cells + i0 * ny + j0  # cell (i0, j0) of map rows[k]
+    idx = corner[:, None] + (np.arange(wx)[:, None] * ny + np.arange(wy)).ravel()
+    return idx, g, i0, j0, wx, wy, rows
+
+
+def _crowded(wins):
+    """Per entry of ``wins`` (:func:`_window_rates`, or None), the robots ``(K,)`` whose window overlaps
+    another robot's on the same map; None if there are none."""
+    live = [w for w in wins if w is not None]
+    if sum(len(w[2]) for w in live) < 2:
+        return None
+    if len(live) == 1:
+        w = live[0]
+        R, lo = w[6], np.stack([w[2], w[3]])
+        hi = lo + np.array([[w[4]], [w[5]]])
+    else:
+        R = np.concatenate([w[6] for w in live])
+        lo = np.concatenate([np.stack([w[2], w[3]]) for w in live], 1)
+        hi = lo + np.concatenate([np.repeat([[w[4]], [w[5]]], len(w[2]), 1) for w in live], 1)
+    order = None
+    if np.any(R[1:] < R[:-1]):
+        order = np.argsort(R, kind="stable")
+        R, lo, hi = R[order], lo[:, order], hi[:, order]
+    D = int(np.bincount(R).max()) - 1  # the most robots on one map, less one: sorted, pairs lie <= D apart
+    if D == 0:
+        return None
+    n = len(R)
+    a = np.arange(n)[:, None]
+    b = np.minimum(a + np.arange(1, D + 1), n - 1)  # (n, D): the next D robots
+    hit = (R[b] == R[:, None]) & (b > a)
+    hit &= ((lo[:, b] < hi[:, :, None]) & (lo[:, :, None] < hi[:, b])).all(0)  # the windows overlap
+    if not hit.any():
+        return None
+    crowded = hit.any(1)
+    crowded[b[hit]] = True
+    if order is not None:
+        crowded[order] = crowded.copy()
+    out, start = [], 0
+    for w in wins:
+        m = 0 if w is None else len(w[2])
+        out.append(crowded[start : start + m])
+        start += m
+    return out
+
+
+_SCRATCH = threading.local()  # per thread, kept: float64 buffers (zeros for _summed_rates; window points)
+
+
+def _scratch(name, size):
+    """A kept float64 buffer of at least ``size`` (per thread and name), its first ``size`` entries."""
+    buf = getattr(_SCRATCH, name, None)
+    if buf is None or len(buf) < size:
+        buf = np.empty(size)
+        setattr(_SCRATCH, name, buf)
+    return buf[:size]
+
+
+def _summed_rates(parts, size):
+    """``[(idx, rates), ...]``: per part the rates added cell by cell in order (as ``np.bincount``), then the
+    parts' sums added in order, returned at each part's ``idx``. A zeroed scratch buffer of ``size``
+    float64s (one per thread, kept) holds the sums; it is zeroed again before returning."""
+    buf = getattr(_SCRATCH, "buf", None)
+    if buf is None or len(buf) < size:
+        buf = _SCRATCH.buf = np.zeros(size)
+    try:
+        if len(parts) == 1:
+            idx, rates = parts[0]
+            np.add.at(buf, idx, rates)
+            return [buf[idx]]
+        every = np.concatenate([p[0] for p in parts])
+        total = None
+        for idx, rates in parts:
+            np.add.at(buf, idx, rates)
+            part = buf[every]
+            buf[idx] = 0.0
+            total = part if total is None else np.add(total, part, out=total)
+        return np.split(total, np.cumsum([len(p[0]) for p in parts])[:-1])
+    finally:
+        for idx, _ in parts:
+            buf[idx] = 0.0
 
 
 def clarity_deficit(q, q_target):

@@ -63,3 +63,51 @@ def test_maps_are_measured_only_by_their_own_robots():
     np.testing.assert_array_equal(out[1], q[1])
     single = fuse_clarity_map(q[:1], 0.0, [(x[:1], DiskFootprint(0.2, 1.0, ConstantNoise(0.25)), np.zeros(1, int))], grid, 0.1)
     np.testing.assert_array_equal(out[0], single[0])  # two equal robots = one at twice the rate
+
+
+def _fused_by_bincount(q, Q, sensing, grid, dt):
+    """The fused step summed over whole maps (every window cell of every robot, one ``bincount`` per entry
+    of ``sensing``, the entries' sums added in order): the reference for ``fuse_clarity_map``."""
+    nx, ny = grid.shape
+    out = clarity_decay(q, Q, dt).astype(q.dtype)
+    gamma, seen = np.zeros(q.size), []
+    for x, sensor, rows in sensing:
+        gamma_k = np.zeros(q.size)
+        for k in range(len(x)):
+            wx, wy = grid.window(sensor.reach)
+            r, c = (min(max(int(np.floor((x[k, a] - sensor.reach - grid.bounds[a][0]) / grid.cell_size[a] - 0.5)), 0), n - w)
+                    for a, (n, w) in enumerate(zip(grid.shape, (wx, wy))))
+            win = np.zeros(grid.shape, bool)
+            win[r : r + wx, c : c + wy] = True
+            g = np.where(win, sensor.information_rate(x[k], grid.centers()), 0.0).ravel()
+            gamma_k[rows[k] * nx * ny : (rows[k] + 1) * nx * ny] += g
+            seen.append(rows[k] * nx * ny + np.flatnonzero(g > 0))
+        gamma = gamma + gamma_k
+    at = np.concatenate(seen)
+    Q_at = Q.reshape(-1)[at] if np.ndim(Q) else Q
+    out.reshape(-1)[at] = clarity_step(q.reshape(-1)[at], gamma[at], Q_at, dt)
+    return out, gamma
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_overlapping_windows_of_several_sensors_sum_their_rates_in_order(dtype):
+    """Robots bunched on a few maps, two sensors (three entries), some maps measured by one robot only and
+    a decay map: the step and the fused rates of every seen cell are those of the whole-map sums."""
+    grid = Grid((30, 25))
+    rng = np.random.default_rng(4)
+    a, b = DiskFootprint(0.1, 1.0, ConstantNoise(0.5)), GaussianFootprint(0.05, 1.3, 3.0, ConstantNoise(0.7))
+    q = rng.uniform(0, 1, (4, 30, 25)).astype(dtype)
+    Q = rng.uniform(0, 0.3, q.shape)
+    spots = rng.uniform(0, 1, (4, 2))
+    sensing = []
+    for sensor, rows in ((a, np.array([0, 0, 1, 3, 0])), (b, np.array([3, 0, 0, 2])), (a, np.array([1, 0]))):
+        x = spots[rows] + rng.uniform(-0.12, 0.12, (len(rows), 2))
+        sensing.append((x, sensor, rows))
+    out, seen = fuse_clarity_map(q, Q, sensing, grid, 0.1, return_seen=True)
+    ref, gamma = _fused_by_bincount(q, Q, sensing, grid, 0.1)
+    np.testing.assert_array_equal(out, ref)
+    for (k, idx, g, total), (x, sensor, rows) in zip(seen, sensing):
+        np.testing.assert_array_equal(total, gamma[idx])
+        np.testing.assert_array_equal(idx // (30 * 25), rows[k])
+    again = fuse_clarity_map(q, Q, sensing[::-1], grid, 0.1)  # the scratch sums start from zero again
+    np.testing.assert_allclose(again, out, rtol=1e-6 if dtype == np.float32 else 1e-13, atol=0)

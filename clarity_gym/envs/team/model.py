@@ -304,7 +304,7 @@ class TeamModel:
         ``(rows, idx, gamma)`` of :meth:`FieldPart.step_cells` (else None)."""
         cfg, N = self.config, self.n_robots
         B = len(x)
-        sensing, who, team = [], [], []
+        sensing, bins = [], []  # per group: its sensing entry; its robots' gain bins (and, "range", own maps)
         maps_Q = Q  # the decay of every map: a number, or the team's map (repeated per robot for "range")
         if np.ndim(Q):
             Q = np.ascontiguousarray(Q)
@@ -314,38 +314,56 @@ class TeamModel:
             q = _merge_by_max(q, A)
             maps = q.reshape(B * N, *self.grid.shape)
             b, i, j = np.nonzero(A)  # robot j measures robot i's map
-            own = []
             for model, _, robots in self.groups:
-                sel = np.isin(j, robots)
-                sensing.append((x[b[sel], j[sel]], model.sensor, b[sel] * N + i[sel]))
-                who.append(j[sel])
-                team.append(b[sel])
-                own.append(i[sel] == j[sel])
+                sel = np.flatnonzero(np.isin(j, robots))
+                b_, i_, j_ = b[sel], i[sel], j[sel]
+                sensing.append((x[b_, j_], model.sensor, b_ * N + i_))
+                mine = i_ == j_  # a robot's gain is counted on its own map, the same cells as the team's
+                bins.append((b_ * N + j_, mine, (b_ * (N - 1) + i_) * self._cells))
         else:
             maps = q
-            for model, idx, robots in self.groups:
-                sensing.append((x[:, idx].reshape(-1, self.state_dim), model.sensor, np.repeat(np.arange(B), len(robots))))
-                who.append(np.tile(robots, B))
-                team.append(sensing[-1][2])
-            own = [None] * len(self.groups)
+            for (model, idx, _), (rows, bn) in zip(self.groups, self._global_rows(B)):
+                sensing.append((x[:, idx].reshape(-1, self.state_dim), model.sensor, rows))
+                bins.append((bn, None, None))
         out, seen = fuse_clarity_map(maps, maps_Q, sensing, self.grid, cfg.dt, return_seen=True)
         cells = None if self.field is None else self._measured_cells(sensing, seen)
-        gain = np.zeros((B, N))
+        gain = np.zeros(B * N)
         flat_q, flat_out, flat_t = maps.reshape(-1), out.reshape(-1), q_target.reshape(-1)
         flat_Q = Q.reshape(-1) if np.ndim(Q) else None
-        for (_, _, rows), (k, idx, g, total), robot, tm, mine in zip(sensing, seen, who, team, own):
-            robot, tm, rows = robot[k], tm[k], rows[k]  # per seen cell: its robot, team and map
-            if mine is not None:  # range: a robot's gain is counted on its own map
-                keep = mine[k]
-                robot, tm, rows, idx, g, total = robot[keep], tm[keep], rows[keep], idx[keep], g[keep], total[keep]
-            at = idx - (rows - tm) * self._cells  # the same cell of the team's target and decay
+        for (k, idx, g, total), (bn, mine, off) in zip(seen, bins):
+            if mine is None:
+                at = idx  # the same cell of the team's target and decay
+            else:
+                keep = np.flatnonzero(mine[k])
+                k, idx, g, total = k[keep], idx[keep], g[keep], total[keep]
+                at = idx - off[k]
+            # before - after: the deficit the step removed beyond the decay; the robot's share of the cell's
+            # rate of it (total >= g > 0)
             qt = flat_t[at]
-            before = np.maximum(qt - clarity_decay(flat_q[idx], Q if flat_Q is None else flat_Q[at], cfg.dt), 0.0)
-            after = np.maximum(qt - flat_out[idx], 0.0)
-            share = (g / total) * (before - after)  # the robot's share of the cell's rate (total >= g > 0)
-            gain += np.bincount(tm * N + robot, weights=share, minlength=B * N).reshape(B, N)
+            before = _sub_clip(qt, clarity_decay(flat_q[idx], Q if flat_Q is None else flat_Q[at], cfg.dt))
+            after = _sub_clip(qt, flat_out[idx])
+            share = g / total
+            share *= before - after if before.dtype != after.dtype else np.subtract(before, after, out=before)
+            gain += np.bincount(bn[k], weights=share, minlength=B * N)
         gain /= self._cells
-        return out.reshape(q.shape), gain, cells
+        return out.reshape(q.shape), gain.reshape(B, N), cells
+
+    def _global_rows(self, B):
+        """Per group, for ``B`` teams sharing one map each: every robot's map (team) and gain bin
+        ``team * N + robot``, robots in team then group order (kept per ``B``, read-only)."""
+        cache = self.__dict__.setdefault("_rows_cache", {})
+        if B not in cache:
+            if len(cache) >= 8:
+                cache.clear()
+            out = []
+            for _, _, robots in self.groups:
+                rows = np.repeat(np.arange(B), len(robots))
+                bn = rows * self.n_robots + np.tile(robots, B)
+                rows.setflags(write=False)
+                bn.setflags(write=False)
+                out.append((rows, bn))
+            cache[B] = out
+        return cache[B]
 
     def _measured_cells(self, sensing, seen):
         """``(rows, idx, gamma)``: every cell of the robots' sensing windows on the shared maps, once, in
@@ -461,6 +479,14 @@ class TeamModel:
             "target": state.q_target.reshape(B, -1).astype(np.float32),
             **self._extra_maps(state),
         }
+
+
+def _sub_clip(qt, v):
+    """``max(qt - v, 0)``, in ``v``'s buffer where the result has its dtype (``v`` is a temporary)."""
+    if np.result_type(qt, v) != v.dtype:
+        return np.maximum(qt - v, 0.0)
+    np.subtract(qt, v, out=v)
+    return np.maximum(v, 0.0, out=v)
 
 
 def _merge_by_max(q, A):
