@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..grid import Grid
+from .kernels import check_positive
 
 __all__ = ["load_field_data", "DataTruth", "ocean_temperature_path"]
 
@@ -154,16 +155,6 @@ def load_field_data(source, key=None) -> tuple[np.ndarray, dict]:
     return data, meta
 
 
-def _positive(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return v
-
-
 def _resample_matrix(n_from: int, n_to: int) -> np.ndarray:
     """``(n_to, n_from)`` linear interpolation from ``n_from`` cell-centred values to ``n_to`` cell centres
     tiling the same interval; the edge values are held beyond the outer centres."""
@@ -207,9 +198,9 @@ class DataTruth:
         if not isinstance(grid, Grid):
             raise ValueError(f"grid must be a clarity_gym.grid.Grid, got {type(grid).__name__}")
         self.grid = grid
-        self.dt = _positive(dt, "dt")
-        self.horizon = _positive(horizon, "horizon")
-        self.variance = _positive(variance, "variance")
+        self.dt = check_positive(dt, "dt")
+        self.horizon = check_positive(horizon, "horizon")
+        self.variance = check_positive(variance, "variance")
         self.normalise = bool(normalise)
         if isinstance(data, tuple) and len(data) == 2 and isinstance(data[1], dict):
             array, meta = load_field_data(data[0])
@@ -218,9 +209,9 @@ class DataTruth:
             array, meta = load_field_data(data)
         self.units = meta.get("units")
         if data_dt is not None:
-            data_dt = _positive(data_dt, "data_dt")
+            data_dt = check_positive(data_dt, "data_dt")
         if "dt" in meta:
-            file_dt = _positive(meta["dt"], "the data's dt")
+            file_dt = check_positive(meta["dt"], "the data's dt")
             if data_dt is not None and not math.isclose(data_dt, file_dt, rel_tol=1e-9):
                 raise ValueError(f"data_dt={data_dt!r} disagrees with the data's own dt={file_dt!r}")
             data_dt = file_dt

@@ -8,10 +8,21 @@ import math
 
 import numpy as np
 
-__all__ = ["MATERN_NU", "matern", "cell_correlation"]
+__all__ = ["MATERN_NU", "matern", "cell_correlation", "check_kernel", "check_positive"]
 
 #: Smoothness values with a closed form: 0.5 (exponential / OU), 1.5, 2.5 and ``inf`` (squared exponential).
 MATERN_NU = (0.5, 1.5, 2.5, math.inf)
+
+
+def check_positive(value, name: str) -> float:
+    """``value`` as a float; ``ValueError`` naming ``name`` unless it is a finite number > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
 
 
 def check_kernel(length_scale, nu) -> tuple[float, float]:

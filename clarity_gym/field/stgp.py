@@ -24,7 +24,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from ..grid import Grid
-from .kernels import cell_correlation, check_kernel, matern
+from .kernels import cell_correlation, check_kernel, check_positive, matern
 
 __all__ = ["MaternSampler", "STGPTruth", "MAX_EMBEDDING", "MAX_DENSE"]
 
@@ -36,16 +36,6 @@ _DENSE_ALWAYS = 256  # grids with at most this many cells use the dense square r
 _FFT_OVER_DENSE = 6.5  # cost of one FFT sample per M log2 M over one dense sample per n^2
 _NEG_TOL = 1e-10
 _METHODS = ("auto", "fft", "dense")
-
-
-def _check_variance(variance) -> float:
-    try:
-        v = float(variance)
-    except (TypeError, ValueError):
-        raise ValueError(f"variance must be a finite number > 0, got {variance!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"variance must be a finite number > 0, got {variance!r}")
-    return v
 
 
 def _fft_cost(m: int) -> float:
@@ -152,7 +142,7 @@ class MaternSampler:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
         self.grid = grid
         self.length_scale, self.nu = check_kernel(length_scale, nu)
-        self.variance = _check_variance(variance)
+        self.variance = check_positive(variance, "variance")
         self.method, self.n_normals, self._data = _factor(grid, self.length_scale, self.nu, self.variance, method)
 
     @property
@@ -222,12 +212,7 @@ class STGPTruth:
     """
 
     def __init__(self, grid: Grid, dt, length_scale, nu=1.5, variance=1.0, time_scale=math.inf, method: str = "auto"):
-        try:
-            step = float(dt)
-        except (TypeError, ValueError):
-            raise ValueError(f"dt must be a finite number > 0, got {dt!r}") from None
-        if not (math.isfinite(step) and step > 0):
-            raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+        step = check_positive(dt, "dt")
         self.sampler = MaternSampler(grid, length_scale, nu, variance, method)
         self.grid, self.dt = grid, step
         self.time_scale = _check_time_scale(time_scale, grid.shape)
