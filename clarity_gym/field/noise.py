@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["seed_streams", "stream_normals"]
+__all__ = ["seed_streams", "stream_bytes", "stream_normals"]
 
 _gen = None
 
@@ -23,6 +23,11 @@ def _generator():
 
         _gen = torch.Generator()
     return _gen
+
+
+def stream_bytes() -> int:
+    """Bytes of one stream state (the length of :func:`seed_streams`' vector)."""
+    return int(_generator().get_state().numel())
 
 
 def seed_streams(rng: np.random.Generator) -> np.ndarray:

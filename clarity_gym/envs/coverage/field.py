@@ -33,18 +33,23 @@ import numpy as np
 from ...clarity import variance_from_clarity
 from ...config import check_number
 from ...field.kalman import estimate_step, measure, split_parameters
-from ...field.noise import seed_streams, stream_normals
+from ...field.noise import seed_streams, stream_bytes, stream_normals
 from ...sensing import ConstantNoise, DiskFootprint
 from ..base import row_normals
 
-#: Bytes of one env's noise stream state (:func:`clarity_gym.field.noise.seed_streams`).
-STREAM_BYTES = 5056
-
-__all__ = ["STREAM_BYTES", "make_truth", "FieldPart", "BrownianTruth", "STGPFieldTruth", "DataFieldTruth"]
+__all__ = ["make_truth", "FieldPart", "BrownianTruth", "STGPFieldTruth", "DataFieldTruth"]
 
 
 def _prior_variance(cfg) -> float:
     return float(variance_from_clarity(float(cfg.q0)))
+
+
+def _variance_option(kw: dict):
+    """``field_kwargs['variance']`` popped from ``kw`` and checked (``None``: the prior variance)."""
+    v = kw.pop("variance", None)
+    if v is not None:
+        check_number("field_kwargs['variance']", v, low=0, low_open=True)
+    return v
 
 
 def _take(kwargs: dict, allowed: set, name: str) -> dict:
@@ -68,19 +73,24 @@ class BrownianTruth:
 
             self.sampler = MaternSampler(self.grid, cfg.length_scale, cfg.nu, 1.0)
 
+    @property
+    def n_normals(self) -> int:
+        """Standard normals one unit-variance sample of the increments (or the prior) takes."""
+        return self.grid.shape[0] * self.grid.shape[1] if self.sampler is None else self.sampler.n_normals
+
+    def _field(self, z):
+        """Unit-variance samples ``(B, nx, ny)`` from normals ``z (B, n_normals)``."""
+        return z.reshape(len(z), *self.grid.shape) if self.sampler is None else self.sampler.transform(z)
+
     def _unit(self, streams):
-        n = self.grid.shape[0] * self.grid.shape[1] if self.sampler is None else self.sampler.n_normals
-        z, streams = stream_normals(streams, n)
-        B = len(z)
-        return (z.reshape(B, *self.grid.shape) if self.sampler is None else self.sampler.transform(z)), streams
+        z, streams = stream_normals(streams, self.n_normals)
+        return self._field(z), streams
 
     def scale(self, cfg) -> float:
         return math.sqrt(_prior_variance(cfg))
 
     def reset(self, rng, scale) -> tuple[np.ndarray, float]:
-        n = self.grid.shape[0] * self.grid.shape[1] if self.sampler is None else self.sampler.n_normals
-        z = rng.standard_normal((1, n))
-        return scale * (z.reshape(self.grid.shape) if self.sampler is None else self.sampler.transform(z)[0]), 0.0
+        return scale * self._field(rng.standard_normal((1, self.n_normals)))[0], 0.0
 
     def advance(self, m, t0, step, Q, dt, streams, scale):
         """``(m_mid, m_end, mid_var, streams)`` over the step: with independent cells the end is drawn and
@@ -107,9 +117,7 @@ class STGPFieldTruth:
 
         kw = dict(_take(cfg.field_kwargs, {"length_scale", "nu", "variance", "time_scale"}, "stgp"))
         (x_lo, x_hi), _ = cfg.grid.bounds
-        self.variance = kw.pop("variance", None)
-        if self.variance is not None:
-            check_number("field_kwargs['variance']", self.variance, low=0, low_open=True)
+        self.variance = _variance_option(kw)
         ts = kw.pop("time_scale", None)
         self.decay_time_scale = ts is None  #: tau = 2 variance / Q, per cell and env
         self.truth = STGPTruth(cfg.grid, cfg.dt, kw.pop("length_scale", 0.2 * (x_hi - x_lo)), kw.pop("nu", 1.5), 1.0, math.inf if ts is None else ts)
@@ -142,9 +150,7 @@ class DataFieldTruth:
             from ...field.data import load_field_data
 
             source = load_field_data(source, key=kw.pop("key"))
-        self.variance = kw.pop("variance", None)
-        if self.variance is not None:
-            check_number("field_kwargs['variance']", self.variance, low=0, low_open=True)
+        self.variance = _variance_option(kw)
         self.normalise = kw.get("normalise", True)
         self.truth = DataTruth(source, cfg.grid, cfg.dt, cfg.horizon, variance=1.0, **kw)
         self.range = self.truth.start_range(cfg.split)
@@ -212,6 +218,10 @@ class FieldPart:
         if not np.all(seen | (gamma == 0)):  # not the two levels after all
             return split_parameters(gamma, Q, dt)
         return np.where(seen, a_in, a_out), seen * g_in
+
+    def empty_streams(self, B: int) -> np.ndarray:
+        """Room for the noise stream states of ``B`` envs (:func:`clarity_gym.field.noise.seed_streams`)."""
+        return np.empty((B, stream_bytes()), np.uint8)
 
     def empty_covariance(self, B: int) -> np.ndarray:
         """Room for the correlated filter's covariances of ``B`` envs: ``(B, n, n)``, or the diagonal

@@ -13,7 +13,7 @@ from ...config import split_seed
 from ...grid import update_clarity_map
 from ..base import BatchState
 from .config import RESET_KEYS, CoverageConfig
-from .field import STREAM_BYTES, FieldPart, rmse
+from .field import FieldPart, rmse
 from .generator import make_decay, make_target
 from .observations import OBS_TYPES
 
@@ -60,13 +60,15 @@ class CoverageModel:
         self.sensor = config.make_sensor()
         self.state_low, self.state_high = self._state_bounds()
         self._pos_low, self._pos_high = self.grid.low, self.grid.high
-        cfg = config
-        if cfg.field is not None and self.device is not None:
-            raise ValueError(f"config key 'field' {cfg.field!r} runs on the numpy backend: use device=None, got device={device!r}")
-        self.field = None if cfg.field is None else FieldPart(self)
-        self._Q = float(cfg.Q) if not isinstance(cfg.Q, (np.ndarray, str)) else cfg.Q[None] if isinstance(cfg.Q, np.ndarray) else None
-        if isinstance(self._Q, np.ndarray) and self.device is not None:
-            self._Q = self.xp.as_tensor(self._Q, dtype=self.dtype, device=self.device)
+        if config.field is not None and self.device is not None:
+            raise ValueError(f"config key 'field' {config.field!r} runs on the numpy backend: use device=None, got device={device!r}")
+        self.field = None if config.field is None else FieldPart(self)
+        #: The config's decay: a float, a (1, nx, ny) map on the model's backend, or None (drawn per episode).
+        self._Q = None
+        if isinstance(config.Q, np.ndarray):
+            self._Q = config.Q[None] if self.device is None else self.xp.as_tensor(config.Q[None], dtype=self.dtype, device=self.device)
+        elif not isinstance(config.Q, str):
+            self._Q = float(config.Q)
         self._obs_low = self.state_low.astype(np.float32)
         self._obs_high = self.state_high.astype(np.float32)
         if self.xp is not np:
@@ -135,7 +137,7 @@ class CoverageModel:
         field = self.field is not None
         fd = self._np_dtype  # the truth and estimate in the maps' dtype
         m, mu, t0, scale = (np.empty(shape, fd), np.empty(shape, fd), np.zeros(B), np.zeros(B)) if field else (None,) * 4
-        streams = np.empty((B, STREAM_BYTES), np.uint8) if field else None
+        streams = self.field.empty_streams(B) if field else None
         S = self.field.empty_covariance(B) if field and cfg0.correlation else None
         for cfg, rows in config_groups(configs, self.config):
             if cfg.start == "random":

@@ -46,7 +46,7 @@ from ...clarity import clarity_decay
 from ...config import split_seed
 from ...grid import fuse_clarity_map, sensor_windows
 from ..base import BatchState
-from ..coverage.field import STREAM_BYTES, FieldPart, rmse
+from ..coverage.field import FieldPart, rmse
 from ..coverage.generator import make_decay
 from ..coverage.model import CoverageModel, config_groups, coverage_metrics, reset_targets
 from ..coverage.observations import OBS_KEYS, EgoObservation
@@ -130,7 +130,7 @@ class TeamModel:
 
     def robot_observation_space(self) -> spaces.Dict:
         """One robot's observation (the PettingZoo env's and the robot-rows vector env's)."""
-        N, n = self.n_robots, self.state_dim
+        N = self.n_robots
         lo, hi = self.state_low.astype(np.float32), self.state_high.astype(np.float32)
         if self.config.obs_type == "ego":
             parts = dict(EgoObservation.space(self.ego_model).spaces)
@@ -187,7 +187,7 @@ class TeamModel:
         Q = np.empty(shape) if isinstance(self.config.Q, str) else None
         field = self.field is not None
         m, mu, t0, scale = (np.empty(shape), np.empty(shape), np.zeros(B), np.zeros(B)) if field else (None,) * 4
-        streams = np.empty((B, STREAM_BYTES), np.uint8) if field else None
+        streams = self.field.empty_streams(B) if field else None
         for cfg, rows in config_groups(configs, self.config):
             starts = cfg.robot_starts
             if starts == "random":
