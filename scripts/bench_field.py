@@ -52,22 +52,8 @@ def _actions(shape, steps, seed=0):
     return np.random.default_rng(seed).uniform(-1, 1, (steps, *shape)).astype(np.float32)
 
 
-def _single(kw, steps):
-    env = gym.make("ClarityCoverage-v0", **BASE, **kw).unwrapped
-    env.reset(seed=0)
-    acts = _actions(env.action_space.shape, steps)
-
-    def run():
-        t = time.perf_counter()
-        for a in acts:
-            env.step(a)
-        return (time.perf_counter() - t) / steps
-
-    return run
-
-
-def _vector(kw, n, steps):
-    env = gym.make_vec("ClarityCoverage-v0", num_envs=n, **BASE, **kw)
+def _timer(env, steps, n=1):
+    """A function timing ``steps`` steps of the reset ``env`` (``n`` envs): seconds per env-step."""
     env.reset(seed=0)
     acts = _actions(env.action_space.shape, steps)
 
@@ -78,6 +64,14 @@ def _vector(kw, n, steps):
         return (time.perf_counter() - t) / (steps * n)
 
     return run
+
+
+def _single(kw, steps):
+    return _timer(gym.make("ClarityCoverage-v0", **BASE, **kw).unwrapped, steps)
+
+
+def _vector(kw, n, steps):
+    return _timer(gym.make_vec("ClarityCoverage-v0", num_envs=n, **BASE, **kw), steps, n)
 
 
 def _best_alternating(runs: dict, repeats: int) -> dict:

@@ -55,6 +55,18 @@ def random_blobs(grid: Grid, rng=None, n_blobs=(2, 5), low=0.0, high=0.8, width=
 TARGETS = {"strips": strips, "uniform": uniform, "random": random_blobs}
 
 
+def _map_array(key: str, kinds: str, names, spec, grid: Grid) -> np.ndarray:
+    """``spec`` as a float64 map of ``grid.shape``; ``ValueError`` naming ``key`` for a non-real array or
+    another shape."""
+    arr = np.asarray(spec)
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"config key {key!r} must be {kinds} {sorted(names)} or a real array, got an array of {arr.dtype}")
+    out = arr.astype(np.float64)
+    if out.shape != grid.shape:
+        raise ValueError(f"config key {key!r} map must have shape grid_shape {grid.shape}, got {out.shape}")
+    return out
+
+
 def make_target(spec, grid: Grid, rng=None, **kwargs) -> np.ndarray:
     """``spec`` is a name in :data:`TARGETS` or an array of shape ``grid.shape`` with values in [0, 1]."""
     if isinstance(spec, str):
@@ -62,12 +74,7 @@ def make_target(spec, grid: Grid, rng=None, **kwargs) -> np.ndarray:
             raise ValueError(f"config key 'target' must be one of {sorted(TARGETS)} or an array, got {spec!r}")
         q = TARGETS[spec](grid, rng, **kwargs)
     else:
-        arr = np.asarray(spec)
-        if arr.dtype.kind not in "biuf":
-            raise ValueError(f"config key 'target' must be a name in {sorted(TARGETS)} or a real array, got an array of {arr.dtype}")
-        q = arr.astype(np.float64)
-        if q.shape != grid.shape:
-            raise ValueError(f"config key 'target' array must have shape {grid.shape}, got {q.shape}")
+        q = _map_array("target", "a name in", TARGETS, spec, grid)
     if not np.all((q >= 0) & (q <= 1)):
         raise ValueError(f"config key 'target' must lie in [0, 1], got values in [{q.min()!r}, {q.max()!r}]")
     return q
@@ -103,12 +110,7 @@ def make_decay(spec, grid: Grid, rng=None, **kwargs):
     elif np.ndim(spec) == 0:
         return spec
     else:
-        arr = np.asarray(spec)
-        if arr.dtype.kind not in "biuf":
-            raise ValueError(f"config key 'Q' must be a number, a name in {sorted(DECAYS)} or a real array, got an array of {arr.dtype}")
-        Q = arr.astype(np.float64)
-        if Q.shape != grid.shape:
-            raise ValueError(f"config key 'Q' map must have shape grid_shape {grid.shape}, got {Q.shape}")
+        Q = _map_array("Q", "a number, a name in", DECAYS, spec, grid)
     if not np.all(np.isfinite(Q)) or np.any(Q < 0):
         raise ValueError(f"config key 'Q' map must be finite and >= 0, got values in [{np.min(Q)!r}, {np.max(Q)!r}]")
     return Q
