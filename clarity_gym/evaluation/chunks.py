@@ -102,8 +102,8 @@ def _one_torch_thread():
 def run_chunk(chunk: Chunk, index: int = 0, bar=None) -> ChunkResult:
     """Build the policy on ``gym.make(env_id, **env_kwargs)`` (an object with ``predict`` is used as it
     is), then run all the chunk's seeds at once in ``gym.make_vec`` (the env's native vector env where it
-    registers one, else a ``SyncVectorEnv``), torch on one thread (as in a one-CPU Ray worker; on a
-    shared machine two threads were 5x slower). ``bar.update(n)`` after each step."""
+    registers one, else a ``SyncVectorEnv``), torch on one thread (as in a one-CPU Ray worker, so
+    that parallel chunks do not contend for cores). ``bar.update(n)`` after each step."""
     import gymnasium as gym
 
     import clarity_gym  # noqa: F401  (registers the env ids)

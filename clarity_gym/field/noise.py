@@ -1,7 +1,7 @@
 """Bulk standard normals for the field's truth, one stream per env held as a value in the env state.
 
-A field draws a normal per cell per step, which numpy's generator makes the largest cost of a step;
-torch's CPU generator draws float32 normals several times faster. Each env row keeps its torch
+A field draws a normal per cell per step; the normals come from torch's vectorised CPU generator
+(float32; docs/fields.md has its cost against numpy's). Each env row keeps its torch
 generator's state (a ``uint8`` array) in its model state, seeded at reset from the row's numpy
 generator, so streams stay per row (a vector env draws what its single envs draw) and a state can be
 copied, stored or pickled like any other array.
