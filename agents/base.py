@@ -23,7 +23,15 @@ __all__ = [
     "is_batched",
     "batch_obs",
     "unbatch_obs",
+    "residual_action",
 ]
+
+
+def residual_action(base, delta, scale: float, action_space: spaces.Box) -> np.ndarray:
+    """A residual policy's action (Johannink et al. 2019): the base policy's action plus ``scale`` times
+    the learned correction, clipped to the action space, ``clip(base + scale * delta, low, high)``."""
+    a = np.asarray(base, np.float64) + scale * np.asarray(delta, np.float64)
+    return np.clip(a, action_space.low, action_space.high).astype(action_space.dtype)
 
 
 def is_batched(observation, observation_space: spaces.Space) -> bool:

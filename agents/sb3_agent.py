@@ -7,10 +7,13 @@ refused unless trusted: ``ppo:PATH,trust=1``.
 A model saved by :func:`clarity_gym.training.train` records the env id and config overrides it was
 trained on; the policy checks that the evaluation env is the same task (every config field equal except
 those of :data:`OBS_FIELDS`: ``obs_type``, ``ego_pool``, ``obs_keys``, ``split``) and raises ``ValueError``
-naming the differing fields otherwise. A coverage model trained on ``obs_type="ego"`` also runs in an env
+naming the differing fields otherwise (fields that only weight the reward, a config's ``REWARD_KEYS``,
+may differ too). A coverage model trained on ``obs_type="ego"`` also runs in an env
 observing ``"dict"`` (the baselines' observation): the ego observation is computed from the dict one
 (:func:`clarity_gym.envs.coverage.ego_from_dict`).
-Actions are SB3's deterministic ``predict``.
+Actions are SB3's deterministic ``predict``. A residual model (trained with the hyper-parameter
+``residual = SPEC``) acts as ``clip(base + scale * model)`` (:func:`agents.base.residual_action`), its base
+policy built from the same env by :meth:`SB3Policy.from_env`; the base's recurrent state is this policy's.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import dataclasses
 import numpy as np
 from gymnasium import spaces
 
-from .base import Policy
+from .base import Policy, make_policy, residual_action
 from .options import parse_options
 
 __all__ = ["SB3Policy", "make_ppo", "make_sac", "config_differences"]
@@ -35,8 +38,11 @@ OBS_FIELDS = ("obs_type", "ego_pool", "obs_keys", "split")
 
 def config_differences(a, b, ignore=OBS_FIELDS) -> list[str]:
     """Names of the dataclass fields in which configs ``a`` and ``b`` differ (arrays compared by value),
-    leaving out the fields in ``ignore`` (:data:`OBS_FIELDS`)."""
+    leaving out the fields in ``ignore`` (:data:`OBS_FIELDS`) and those that only weight the reward (the
+    config class's ``REWARD_KEYS``, e.g. the landing task's: a model trained on a shaped reward flies the
+    same task)."""
     out = []
+    ignore = set(ignore) | set(getattr(type(a), "REWARD_KEYS", ()))
     for f in dataclasses.fields(a):
         if f.name in ignore:
             continue
@@ -67,6 +73,7 @@ class SB3Policy(Policy):
         p = self.path
         self.env_id = loaded.env_id
         self.env_kwargs = dict(loaded.env_kwargs or {})
+        self.residual, self.base = loaded.residual, None
         self._ego_model = None
         trained = self._check_task(config)
         mspace = self.model.observation_space
@@ -85,6 +92,22 @@ class SB3Policy(Policy):
             raise ValueError(f"{p}: model observation space {mspace} does not match the env's {observation_space}")
         if self.model.action_space.shape != action_space.shape:
             raise ValueError(f"{p}: model action shape {self.model.action_space.shape} != env's {action_space.shape}")
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "SB3Policy":
+        """As :meth:`Policy.from_env`; a residual model's base policy is made from ``env`` too."""
+        policy = super().from_env(env, **kwargs)
+        if policy.residual is not None:
+            policy.base = make_policy(policy.residual["policy"], env)
+        return policy
+
+    def initial_state(self, batch_size: int):
+        return None if self.base is None else self.base.initial_state(batch_size)
+
+    def reset(self) -> None:
+        super().reset()
+        if self.base is not None:
+            self.base.reset()
 
     def _check_task(self, config):
         """The env this policy runs in must be the task the model was trained on (up to :data:`OBS_FIELDS`);
@@ -107,12 +130,19 @@ class SB3Policy(Policy):
         return trained
 
     def act(self, observation, state, deterministic: bool = True):
+        seen = observation
         if self._convert == "ego_from_dict":
             from clarity_gym.envs.coverage import ego_from_dict
 
-            observation = ego_from_dict(self._ego_model, observation)
-        actions, _ = self.model.predict(observation, deterministic=deterministic)
-        return actions, state
+            seen = ego_from_dict(self._ego_model, observation)
+        actions, _ = self.model.predict(seen, deterministic=deterministic)
+        if self.residual is None:
+            return actions, state
+        if self.base is None:
+            raise ValueError(f"{self.path} is a residual model: make it with SB3Policy.from_env(env) or make_policy")
+        base, state = self.base.act(observation, state, True)
+        base = np.asarray(base).reshape(np.shape(actions))
+        return residual_action(base, actions, self.residual["scale"], self.action_space), state
 
 
 def _same_space(a: spaces.Space, b: spaces.Space) -> bool:

@@ -6,8 +6,11 @@ policy of the usual contract it answers the joint action: every robot's own obse
 the team env's observation (the baselines' ``dict`` one, or the concatenated robot observations), the
 model acts for each robot, and the actions are stacked ``(B, n_robots, 2)``. ``PATH`` is a policy file
 (``.safetensors``; a pickled SB3 zip only with ``trust=1``), as for ``ppo:PATH``. The env must be the task
-the model was trained on (every config field equal except ``obs_type`` and ``ego_pool``), else
-``ValueError`` naming the differing fields.
+the model was trained on (every config field equal except ``obs_type``, ``ego_pool`` and ``obs_keys``),
+else ``ValueError`` naming the differing fields; the ``dict`` observation must carry the maps of the model's
+``obs_keys`` (``decay``, ``estimate``), from which the robots' pooled ones are computed. A residual model (trained with ``residual = "team-lloyd"``)
+corrects a team policy: the joint action is ``clip(base + scale * model)``
+(:func:`agents.base.residual_action`); it needs the env's ``dict`` observation, which the base reads.
 """
 
 from __future__ import annotations
@@ -17,11 +20,11 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .base import Policy
+from .base import Policy, make_policy, residual_action
 from .options import parse_options
 from .sb3_agent import OBS_FIELDS, _same_space, config_differences
 
-__all__ = ["TeamSB3Policy", "make_team_ppo", "make_team_sac"]
+__all__ = ["TeamRowsBase", "TeamSB3Policy", "make_team_ppo", "make_team_sac"]
 
 #: Vector-env keywords of the training env that are no config fields.
 VECTOR_KEYS = ("robot_rows", "row_reward")
@@ -47,10 +50,12 @@ class TeamSB3Policy(Policy):
         self.model, self.path, self.algo = loaded.policy, loaded.path, algo
         self.env_id = loaded.env_id
         self.env_kwargs = {k: v for k, v in (loaded.env_kwargs or {}).items() if k not in VECTOR_KEYS}
+        self.residual, self.base = loaded.residual, None
         trained = self._check_task(config)
         obs_type = self.env_kwargs.get("obs_type", config.obs_type if trained is None else trained.obs_type)
         pool = trained.ego_pool if trained is not None else self.env_kwargs.get("ego_pool", config.ego_pool)
-        self.team_model = TeamModel(dataclasses.replace(config, obs_type=obs_type, ego_pool=pool))
+        keys = trained.obs_keys if trained is not None else tuple(self.env_kwargs.get("obs_keys", config.obs_keys))
+        self.team_model = TeamModel(dataclasses.replace(config, obs_type=obs_type, ego_pool=pool, obs_keys=keys))
         if not _same_space(self.team_model.robot_observation_space(), self.model.observation_space):
             raise ValueError(f"{self.path}: the model's observation space {self.model.observation_space} is not a "
                              f"robot's observation of this team env ({self.team_model.robot_observation_space()})")
@@ -62,6 +67,29 @@ class TeamSB3Policy(Policy):
         if not same and not {"state", "clarity", "target"} <= set(getattr(observation_space, "spaces", {})):
             raise ValueError(f"{self.path}: the env observes {observation_space}, neither the dict observation "
                              f"nor the robots' {obs_type!r} observations the model was trained on")
+        missing = sorted(set(keys) - set(getattr(observation_space, "spaces", {})))
+        if self._from_dict and missing:
+            raise ValueError(f"{self.path}: the model observes the maps {missing}, which this env's dict observation "
+                             f"lacks: make the env with obs_keys={tuple(keys)!r}")
+        if self.residual is not None and not self._from_dict:
+            raise ValueError(f"{self.path} corrects {self.residual['policy']!r}, which reads the team's dict "
+                             f"observation: run it in an env with obs_type='dict'")
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "TeamSB3Policy":
+        """As :meth:`Policy.from_env`; a residual model's base team policy is made from ``env`` too."""
+        policy = super().from_env(env, **kwargs)
+        if policy.residual is not None:
+            policy.base = make_policy(policy.residual["policy"], env)
+        return policy
+
+    def initial_state(self, batch_size: int):
+        return None if self.base is None else self.base.initial_state(batch_size)
+
+    def reset(self) -> None:
+        super().reset()
+        if self.base is not None:
+            self.base.reset()
 
     def _check_task(self, config):
         """The training env's config (``None`` when the model does not say); ``ValueError`` when this env
@@ -92,10 +120,12 @@ class TeamSB3Policy(Policy):
             B = len(x)
             grid = m.grid.shape
             maps = (B, N, *grid) if m.config.sharing == "range" else (B, *grid)
+            extra = {k: np.asarray(observation[k], dtype=np.float64).reshape(B, *grid) for k in m.config.obs_keys}
             st = SimpleNamespace(
                 x=x.reshape(B, N, m.state_dim),
                 q=np.asarray(observation["clarity"], dtype=m.dtype).reshape(maps),
                 q_target=np.asarray(observation["target"], dtype=m.dtype).reshape(B, *grid),
+                Q=extra.get("decay"), mu=extra.get("estimate"),
             )
             per = m.observe_robots(st)
         else:
@@ -107,7 +137,30 @@ class TeamSB3Policy(Policy):
         obs = self.robot_observations(observation)
         actions, _ = self.model.predict(obs, deterministic=deterministic)
         B = len(next(iter(obs.values()))) // self.team_model.n_robots
-        return np.asarray(actions).reshape(B, self.team_model.n_robots, -1), state
+        actions = np.asarray(actions).reshape(B, self.team_model.n_robots, -1)
+        if self.residual is None:
+            return actions, state
+        if self.base is None:
+            raise ValueError(f"{self.path} is a residual model: make it with TeamSB3Policy.from_env(env) or make_policy")
+        base, state = self.base.act(observation, state, True)
+        return residual_action(np.reshape(base, actions.shape), actions, self.residual["scale"], self.action_space), state
+
+
+class TeamRowsBase:
+    """A team policy acting for the robot rows of :class:`clarity_gym.envs.team.ClarityCoverageTeamRobotsVectorEnv`
+    (the base of a residual robot policy in training): ``predict`` reads the teams' joint ``dict``
+    observation from ``rows_env`` (the rows' own observations are not enough for it) and returns one
+    action per row ``(T * N, 2)``; a team starts an episode where any of its rows does."""
+
+    def __init__(self, team_policy: Policy, rows_env):
+        self.team_policy, self.rows_env = team_policy, rows_env
+
+    def predict(self, observation=None, state=None, episode_start=None, deterministic: bool = True):
+        N = self.rows_env.n_robots
+        starts = None if episode_start is None else np.asarray(episode_start, bool).reshape(-1, N).any(1)
+        actions, state = self.team_policy.predict(self.rows_env.team_observation(), state, starts, deterministic)
+        actions = np.asarray(actions)
+        return actions.reshape(-1, actions.shape[-1]), state
 
 
 def _make(algo):

@@ -20,6 +20,7 @@ SB3 zip only when told to trust it (:func:`load_sb3_model`, the one place that c
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,7 @@ __all__ = [
     "PolicyFile",
     "SB3VecEnv",
     "TRUST_HINT",
+    "check_residual",
     "load_policy",
     "load_sb3_model",
     "make_sb3_vec_env",
@@ -198,6 +200,9 @@ class PolicyFile:
     env_id: str | None = None
     env_kwargs: dict | None = None
     pickled: bool = False  #: loaded from a trusted SB3 zip
+    #: ``{"policy": SPEC, "scale": s}`` for a residual policy (the env's action is
+    #: ``clip(base + s * action)``, :func:`agents.base.residual_action`), else ``None``
+    residual: dict | None = None
 
     @property
     def observation_space(self):
@@ -289,7 +294,8 @@ def _space(data) -> spaces.Space:
 def save_policy(model, path, *, env_id: str | None = None, env_kwargs: dict | None = None) -> Path:
     """Write the acting policy of a PPO or SAC ``model`` to ``path`` (suffix ``.safetensors``; another
     suffix is replaced): the weights without the critic and a JSON header of plain data. ``env_id`` and
-    ``env_kwargs`` default to the model's ``clarity_env_id`` / ``clarity_env_kwargs``. Returns the path."""
+    ``env_kwargs`` default to the model's ``clarity_env_id`` / ``clarity_env_kwargs``; a residual model's
+    base policy (``clarity_residual``) is recorded too. Returns the path."""
     import torch
     from safetensors.torch import save_file
     from stable_baselines3 import PPO, SAC
@@ -318,6 +324,7 @@ def save_policy(model, path, *, env_id: str | None = None, env_kwargs: dict | No
         "env_kwargs": _plain(dict(env_kwargs or {}), "env_kwargs"),
         "num_timesteps": int(getattr(model, "num_timesteps", 0)),
         "left_out": list(_CRITIC[algo]),
+        "residual": check_residual(getattr(model, "clarity_residual", None), "model"),
     }
     tensors, seen = {}, set()
     for key, t in policy.state_dict().items():
@@ -357,7 +364,7 @@ def load_policy(path, algo: str | None = None, *, trust: bool = False, device: s
 
         return PolicyFile(model.policy, "ppo" if isinstance(model, PPO) else "sac", p,
                           getattr(model, "clarity_env_id", None), dict(getattr(model, "clarity_env_kwargs", {}) or {}),
-                          pickled=True)
+                          pickled=True, residual=check_residual(getattr(model, "clarity_residual", None), str(p)))
     header, tensors = _read_policy_file(p)
     if algo is not None and header["algo"] != algo:
         raise ValueError(f"{p} holds a {header['algo']} policy, not {algo}: load it as '{header['algo']}:{p}'")
@@ -381,7 +388,21 @@ def load_policy(path, algo: str | None = None, *, trust: bool = False, device: s
     policy.set_training_mode(False)
     policy.to(device)
     env_kwargs = _unplain(header.get("env_kwargs") or {})
-    return PolicyFile(policy, header["algo"], p, header.get("env_id"), env_kwargs)
+    return PolicyFile(policy, header["algo"], p, header.get("env_id"), env_kwargs,
+                      residual=check_residual(header.get("residual"), str(p)))
+
+
+def check_residual(residual, where: str) -> dict | None:
+    """A residual record ``{"policy": SPEC, "scale": s}`` (``s`` finite, > 0) as plain data, or ``None``;
+    anything else is a ``ValueError`` naming ``where``."""
+    if residual is None:
+        return None
+    ok = isinstance(residual, dict) and set(residual) == {"policy", "scale"} and isinstance(residual["policy"], str)
+    scale = residual.get("scale") if isinstance(residual, dict) else None
+    ok = ok and isinstance(scale, (int, float)) and not isinstance(scale, bool) and math.isfinite(scale) and scale > 0
+    if not ok:
+        raise ValueError(f"{where}: residual must be {{'policy': SPEC, 'scale': positive number}}, got {residual!r}")
+    return {"policy": residual["policy"], "scale": float(scale)}
 
 
 def _read_policy_file(p: Path):

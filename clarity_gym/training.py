@@ -29,7 +29,7 @@ __all__ = ["ALGOS", "TrainResult", "export_for_acting", "load_hyperparams", "mak
 
 HYPERPARAMS_PATH = Path(__file__).with_name("hyperparams.toml")
 #: Keys of a hyper-parameter table that are not keyword arguments of the SB3 algorithm.
-_OWN_KEYS = frozenset({"n_envs", "env_kwargs", "normalize_reward", "policy"})
+_OWN_KEYS = frozenset({"n_envs", "env_kwargs", "normalize_reward", "policy", "residual", "residual_scale"})
 
 
 def _algo_class(name: str):
@@ -202,7 +202,11 @@ def train(
     ``env_kwargs``; ``learning_rate``/``clip_range`` may be ``"lin_X"`` (linear decay from X to 0). PPO
     trains whole rollouts of ``n_steps * n_envs`` env steps and SAC whole collection rounds of
     ``train_freq * n_envs``, so ``steps`` is rounded to the nearest whole number of those (at least one);
-    ``log`` (e.g. ``print``) gets that rounding as one line before training. ``shield`` (a dict of
+    ``log`` (e.g. ``print``) gets that rounding as one line before training. The hyper-parameter
+    ``residual = SPEC`` (a policy of the contract, e.g. ``"landing-nominal"``) trains a residual policy:
+    the env steps with ``clip(base + residual_scale * action)`` (default scale 1;
+    :func:`clarity_gym.wrappers.VecResidualAction`), and the policy file records the base, so
+    ``ppo:PATH`` acts the same way. ``shield`` (a dict of
     :class:`agents.cbf.ActionShield` options, ``{}`` for the defaults; ``ClarityLanding-v0``) filters
     every action through the clarity CBF-QP during training
     (:func:`clarity_gym.wrappers.VecLandingShield`). ``threads`` sets
@@ -235,6 +239,7 @@ def train(
     kw = {**hp.pop("env_kwargs", {}), **(env_kwargs or {})}
     normalize_reward = bool(hp.pop("normalize_reward", False))
     policy = hp.pop("policy", None)
+    residual = _residual(env_id, kw, hp.pop("residual", None), hp.pop("residual_scale", None))
     if threads is not None:
         torch.set_num_threads(int(threads))
     out = Path(out_dir)
@@ -244,6 +249,15 @@ def train(
         from .wrappers import VecLandingShield
 
         venv = VecLandingShield(venv, **shield)
+    if residual is not None:  # outside the shield: the shield filters the composed action
+        from .wrappers import VecResidualAction
+
+        base = residual[0]
+        if kw.get("robot_rows"):
+            from agents.team_rl import TeamRowsBase
+
+            base = TeamRowsBase(base, venv.unwrapped.venv)
+        venv = VecResidualAction(venv, base, residual[1]["scale"])
     if normalize_reward:
         gamma = hp.get("gamma", 0.99)
         venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
@@ -265,6 +279,7 @@ def train(
     model.set_logger(configure(str(out), formats))
     model.clarity_env_id = env_id
     model.clarity_env_kwargs = kw
+    model.clarity_residual = None if residual is None else residual[1]
     bar = _progress_callback(steps, not progress)
     callbacks = [bar]
     if checkpoint_every:
@@ -300,6 +315,7 @@ def train(
         "env_kwargs": kw,
         "normalize_reward": normalize_reward,
         "shield": shield,
+        "residual": None if residual is None else residual[1],
         "policy": policy,
         "hyperparams": hp,
         "wall_s": wall,
@@ -310,6 +326,34 @@ def train(
     venv.close()
     return TrainResult(path, out, int(model.num_timesteps), wall, interrupted, list(getattr(bar, "returns", [])), model,
                        policy_path, stopped_by)
+
+
+def _residual(env_id: str, env_kwargs: dict, spec, scale):
+    """``(base policy, {"policy": spec, "scale": scale})`` for the ``residual`` hyper-parameters, or
+    ``None``; the base is made (so checked) on one env of the task. ``ValueError`` naming a bad value."""
+    if spec is None:
+        if scale is not None:
+            raise ValueError(f"hyper-parameter 'residual_scale' ({scale!r}) needs 'residual', the base policy's spec")
+        return None
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"hyper-parameter 'residual' must be a policy spec such as 'landing-nominal', got {spec!r}")
+    import gymnasium as gym
+
+    from agents.base import make_policy
+
+    from .sb3 import check_residual
+
+    record = check_residual({"policy": spec.strip(), "scale": 1.0 if scale is None else scale}, "hyper-parameter")
+    if env_kwargs.get("robot_rows"):  # a team policy corrected robot by robot: it acts on the team's dict view
+        from agents.team_rl import VECTOR_KEYS
+
+        env_kwargs = {**{k: v for k, v in env_kwargs.items() if k not in VECTOR_KEYS}, "obs_type": "dict"}
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        base = make_policy(record["policy"], env)
+    finally:
+        env.close()
+    return base, record
 
 
 def _round_steps(algo: str, steps: int, hp: dict, n_envs: int) -> tuple[int, tuple[int, str]]:

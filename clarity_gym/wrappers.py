@@ -8,6 +8,8 @@
   Sec. IV-D (:class:`agents.cbf.ActionShield`) applied to every action, as an action wrapper of a
   single env or of an SB3 ``VecEnv`` (training with the shield in the loop); ``info`` counts the
   interventions and infeasible steps.
+- :func:`VecResidualAction`: an SB3 ``VecEnv`` whose actions are corrections to a base policy's
+  (residual RL: the env gets ``clip(base(obs) + scale * action)``), for ``residual = SPEC`` training.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
-__all__ = ["LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VectorOracleGap", "gap"]
+__all__ = ["LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VecResidualAction", "VectorOracleGap",
+           "gap"]
 
 
 def gap(q_final, oracle_value):
@@ -264,3 +267,36 @@ def VecLandingShield(venv, **cbf):
             return obs, rewards, dones, infos
 
     return _VecLandingShield(venv)
+
+
+def VecResidualAction(venv, base, scale: float):
+    """An SB3 ``VecEnv`` wrapper for residual RL: the policy's action ``a`` is a correction to ``base``'s
+    (a policy of the contract, acting on the same observations with its own recurrent state, reset at
+    each episode's start), and the wrapped env steps with
+    :func:`agents.base.residual_action` ``clip(base(obs) + scale * a)``. The rollout buffer keeps ``a``."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    from agents.base import residual_action
+
+    class _VecResidualAction(VecEnvWrapper):
+        def __init__(self, venv):
+            super().__init__(venv)
+            self.base, self.scale = base, float(scale)
+            self._obs = self._state = None
+            self._starts = np.ones(self.num_envs, bool)
+
+        def reset(self):
+            self._obs = self.venv.reset()
+            self._state, self._starts = None, np.ones(self.num_envs, bool)
+            return self._obs
+
+        def step_async(self, actions):
+            a_base, self._state = self.base.predict(self._obs, self._state, self._starts, deterministic=True)
+            self.venv.step_async(residual_action(a_base, actions, self.scale, self.action_space))
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            self._obs, self._starts = obs, np.asarray(dones, bool)
+            return obs, rewards, dones, infos
+
+    return _VecResidualAction(venv)

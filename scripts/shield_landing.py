@@ -86,6 +86,28 @@ def table(results: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def paired_error(results: dict[str, list[dict]], reference: str = "cbf-qp") -> str:
+    """Each policy's landing error minus ``reference``'s on the seeds where both touched down: mean and
+    95% CI of the paired differences, and the relative change (ratio of the means minus one)."""
+    from clarity_gym.evaluation import mean_ci
+    from clarity_gym.evaluation.stats import ratio_ci
+
+    if reference not in results:
+        return ""
+    ref = {e["seed"]: e for e in results[reference] if e["landed"] + e["hard_landing"] > 0}
+    lines = [f"| policy | seeds down in both | landing error − {reference} (m, paired) | relative |", "|---|---|---|---|"]
+    for name, eps in results.items():
+        both = [(e["landing_error"], ref[e["seed"]]["landing_error"]) for e in eps
+                if name != reference and e["seed"] in ref and e["landed"] + e["hard_landing"] > 0]
+        if len(both) < 2:
+            continue
+        a, b = np.array(both).T
+        d, hd = mean_ci(a - b)
+        r, hr = ratio_ci(a, b)
+        lines.append(f"| {name} | {len(both)} | {d:+.4f} ± {hd:.4f} | {r:+.1%} ± {hr:.1%} |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 def load(path: Path) -> dict[str, list[dict]]:
     results: dict[str, list[dict]] = {}
     with path.open() as f:
@@ -107,7 +129,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     if args.table_only:
-        print(table(load(args.out / "episodes.csv")))
+        results = load(args.out / "episodes.csv")
+        print(table(results) + "\n\n" + paired_error(results))
         return 0
     results = {}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -122,7 +145,7 @@ def main(argv=None) -> int:
             f.flush()
             print(f"{name}: {len(results[name])} episodes in {time.perf_counter() - t0:.0f} s", flush=True)
     print(f"\nClarityLanding-v0 (site random), seeds {seeds[0]}..{seeds[-1]}, start (0, 10) m at rest (h = 0.062 > 0):")
-    print(table(results))
+    print(table(results) + "\n\n" + paired_error(results))
     print(f"\nwrote {args.out / 'episodes.csv'}")
     return 0
 

@@ -56,3 +56,44 @@ def test_the_shared_policy_refuses_another_task(trained):
         make_policy(f"team-ppo:{trained.policy_path}", gym.make(DECAY))
     with pytest.raises(ValueError, match="team env config"):
         make_policy(f"team-ppo:{trained.policy_path}", gym.make("ClarityCoverageDecay-v0"))
+
+
+def test_a_shared_policy_observing_decay_and_estimate_maps_runs_from_the_dict_observation(tmp_path):
+    """A model trained with ``obs_keys`` (a random hotspot decay map and a field's estimate) acts from the
+    team env's dict observation exactly as from the robots' own ego views; an env whose dict observation
+    lacks those maps is refused, naming them."""
+    from clarity_gym.training import train
+
+    kw = {"horizon": 1.0, "Q": "hotspots", "field": "brownian", "obs_keys": ("decay", "estimate")}
+    r = train(DECAY, "ppo", steps=256, seed=0, out_dir=tmp_path / "run", progress=False, checkpoint_every=0,
+              hyperparams={"n_envs": 8, "n_steps": 32, "batch_size": 128, "n_epochs": 1,
+                           "policy_kwargs": {"net_arch": [16]}}, env_kwargs=kw)
+    assert {"global_decay", "global_estimate"} <= set(r.model.observation_space.spaces)
+    env = gym.make(DECAY, obs_type="dict", **kw)
+    pol = make_policy(f"team-ppo:{r.policy_path}", env)
+    ref = gym.make(DECAY, obs_type="ego", **kw).unwrapped
+    obs, _ = env.reset(seed=3)
+    ref.reset(seed=3)
+    for _ in range(4):
+        a, _ = pol.predict(obs)
+        expect, _ = r.model.predict(ref.observe_robots(), deterministic=True)
+        np.testing.assert_allclose(a, expect, atol=1e-5)
+        obs, *_ = env.step(a)
+        ref.step(a)
+    with pytest.raises(ValueError, match="decay"):
+        make_policy(f"team-ppo:{r.policy_path}", gym.make(DECAY, obs_type="dict", **{**kw, "obs_keys": ("estimate",)}))
+
+
+def test_the_parallel_state_carries_the_obs_keys_maps():
+    from clarity_gym.envs.team.parallel import parallel_env
+
+    kw = {"horizon": 1.0, "Q": "hotspots", "field": "brownian", "obs_keys": ("decay", "estimate")}
+    pz = parallel_env(DECAY, **kw)
+    pz.reset(seed=1)
+    team = gym.make(DECAY, **kw)
+    obs, _ = team.reset(seed=1)
+    s = pz.state()
+    assert s.shape == pz.state_space.shape and pz.state_space.contains(s)
+    cells = obs["target"].size
+    np.testing.assert_array_equal(s[-2 * cells:-cells], obs["decay"])
+    np.testing.assert_array_equal(s[-cells:], obs["estimate"])

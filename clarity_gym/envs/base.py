@@ -629,8 +629,9 @@ class ModelVectorEnv(VectorEnv):
             sel = np.flatnonzero(chunk_of == c)
             self._chunks[c].assign(self._b.index(idx[sel] - c * C), fresh, self._b.index(sel))
 
-    def _observe(self):
-        parts = [self.model.observe(c) for c in self._chunks]
+    def _observe(self, observe=None):
+        """Every env's observation, by ``observe(state)`` (default the model's)."""
+        parts = [(observe or self.model.observe)(c) for c in self._chunks]
         if isinstance(parts[0], dict):
             return {k: self._b.cat([p[k] for p in parts]) for k in parts[0]}
         return self._b.cat(parts)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from ...clarity import variance_from_clarity
 from ...config import check_choice, check_pair, set_number
@@ -69,6 +69,11 @@ class LandingConfig:
     obs_type: str = "dict"
     trail_length: int = 3000  #: rendered trail, in steps
     render_size: int = 400  #: rgb_array frames are (render_size, render_size, 3)
+
+    #: Fields that only weight the reward: a policy trained on other weights flies the same task
+    #: (:func:`agents.sb3_agent.config_differences` lets them differ).
+    REWARD_KEYS: ClassVar[frozenset] = frozenset(
+        {"landing_bonus", "error_scale", "speed_cost", "time_cost", "safety_cost", "crash_cost"})
 
     def __post_init__(self):
         for key in ("mass", "inertia", "arm", "gravity"):

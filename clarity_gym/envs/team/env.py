@@ -219,6 +219,11 @@ class ClarityCoverageTeamRobotsVectorEnv(VectorEnv):
             rewards = gain + np.repeat((reward - team_gain) / N, N)
         return self._rows(obs), rewards, np.repeat(term, N), np.repeat(trunc, N), rows
 
+    def team_observation(self) -> dict:
+        """The teams' joint ``dict`` observation now (``T`` rows, the team baselines'), e.g. for a team
+        policy that a residual robot policy corrects."""
+        return self.teams._observe(self.teams.model.observe_dict)
+
     def render(self):
         return self.teams.render()
 

@@ -468,9 +468,13 @@ class TeamModel:
         return {k: v.reshape(B, -1) for k, v in self.observe_robots(state).items()}
 
     def observe(self, state: TeamState) -> dict:
-        B = len(state.x)
         if self.config.obs_type == "ego":
             return self.observe_concat(state)
+        return self.observe_dict(state)
+
+    def observe_dict(self, state: TeamState) -> dict:
+        """The joint ``dict`` observation (the baselines'), whatever ``obs_type`` says."""
+        B = len(state.x)
         s = state.x.reshape(B, -1).astype(np.float32)
         np.minimum(np.maximum(s, self._obs_low, out=s), self._obs_high, out=s)
         return {

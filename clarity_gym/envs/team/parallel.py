@@ -19,6 +19,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from ..coverage.observations import OBS_KEYS
 from .model import robot_names
 
 __all__ = ["ClarityCoverageTeamParallelEnv", "parallel_env"]
@@ -39,8 +40,8 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
       agent's own ``sensing_gain`` (the deficit its sensing removed this step).
     - ``reset(seed, options)``: config keys in ``options`` change the config from that reset on (as the
       Gymnasium env's); other keys are ignored with a warning.
-    - ``state()``: the global state for centralised critics: the robot states, the team's map and the
-      target, flat (``state_space``).
+    - ``state()``: the global state for centralised critics: the robot states, the team's map, the
+      target and the ``obs_keys`` maps (``decay``, ``estimate``), flat (``state_space``).
     """
 
     metadata = {"name": "clarity_coverage_team_v0", "render_modes": ["human", "rgb_array"], "render_fps": 30, "is_parallelizable": True}
@@ -59,8 +60,9 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
         self._obs_spaces = {a: model.robot_observation_space() for a in self.possible_agents}
         self._act_spaces = {a: model.robot_action_space() for a in self.possible_agents}
         N, maps = len(self.possible_agents), np.zeros(2 * model._cells, np.float32)
-        low = np.concatenate([np.tile(model.state_low, N).astype(np.float32), maps])
-        high = np.concatenate([np.tile(model.state_high, N).astype(np.float32), maps + 1])
+        extra = [tuple(np.full(model._cells, b, np.float32) for b in OBS_KEYS[k]) for k in self.env.config.obs_keys]
+        low = np.concatenate([np.tile(model.state_low, N).astype(np.float32), maps, *(e[0] for e in extra)])
+        high = np.concatenate([np.tile(model.state_high, N).astype(np.float32), maps + 1, *(e[1] for e in extra)])
         self.state_space = spaces.Box(low, high, dtype=np.float32)
         self._config_keys = {f.name for f in dataclasses.fields(self.env.config)}
 
@@ -126,7 +128,8 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
         if st is None:
             raise RuntimeError("call reset() before state()")
         q = self.env.model.team_map(st.q)
-        s = np.concatenate([st.x[0].ravel(), q[0].ravel(), st.q_target[0].ravel()]).astype(np.float32)
+        extra = self.env.model._extra_maps(st).values()
+        s = np.concatenate([st.x[0].ravel(), q[0].ravel(), st.q_target[0].ravel(), *(v[0] for v in extra)]).astype(np.float32)
         return np.clip(s, self.state_space.low, self.state_space.high)
 
     # -- helpers --------------------------------------------------------------------------------
