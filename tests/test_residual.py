@@ -120,3 +120,14 @@ def test_the_rows_env_team_observation_is_the_team_envs():
     assert set(got) == set(obs)
     for k in obs:
         np.testing.assert_array_equal(got[k], obs[k])
+
+
+def test_a_landing_model_trained_on_other_reward_weights_flies_the_same_task(tmp_path):
+    """Reward weights (``LandingConfig.REWARD_KEYS``) may differ between a model and its env; a vehicle
+    or sensor field may not."""
+    r = train("ClarityLanding-v0", "ppo", 128, out_dir=tmp_path / "run", hyperparams=LANDING_HP, checkpoint_every=0,
+              progress=False, env_kwargs={"error_scale": 0.1, "time_cost": 0.0})
+    policy = make_policy(f"ppo:{r.policy_path}", gym.make("ClarityLanding-v0", site="random"))
+    assert policy.residual["policy"] == "landing-nominal"
+    with pytest.raises(ValueError, match="R1"):
+        make_policy(f"ppo:{r.policy_path}", gym.make("ClarityLanding-v0", site="random", R1=0.3))
