@@ -45,3 +45,34 @@ def test_bench_team_prints_both_targets(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "1e8 cell-updates/s" in out and "per robot-step" in out
     assert (tmp_path / "b.csv").exists()
+
+
+def test_team_bound_is_below_every_step_of_real_episodes():
+    """The relaxation's per-step minimum never exceeds the mean deficit a policy reaches at that step
+    (Lloyd, and random actions), and the disk capacity bounds the centres any footprint covers."""
+    import gymnasium as gym
+
+    from agents import make_policy
+    from clarity_gym.evaluation import rollout
+
+    mod = _load("team_bound")
+    rng = np.random.default_rng(0)
+    spacing = (1 / 32, 1 / 32)
+    K = mod.disk_capacity(0.1, spacing)
+    centres = (np.stack(np.meshgrid(np.arange(40), np.arange(40), indexing="ij"), -1).reshape(-1, 2) + 0.5) / 32
+    counts = [((centres - p) ** 2).sum(1) <= 0.01 for p in rng.uniform(0.3, 0.9, (2000, 2))]
+    assert max(c.sum() for c in counts) <= K <= 40
+    env = gym.make("ClarityCoverageTeamDecay-v0")
+    lloyd = make_policy("team-lloyd", env)
+
+    class Random:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return rng.uniform(-1, 1, (4, 2)), state
+
+    for seed in (3, 11):
+        bound = mod.step_bounds(env, seed)
+        assert bound.shape == (100,) and np.all(bound >= 0)
+        for policy in (lloyd, Random()):
+            ep = rollout(policy, env, seed, info=["mean_deficit"])
+            assert np.all(bound <= ep.info["mean_deficit"][1:] + 1e-12)
+        assert bound[-1] < bound[0]
