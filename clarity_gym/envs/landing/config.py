@@ -66,6 +66,7 @@ class LandingConfig:
     time_cost: float = 0.1  #: per second in the air
     safety_cost: float = 10.0  #: per second and unit of constraint violation max(-h, 0)
     crash_cost: float = 10.0  #: for leaving the bounds, flipping or a hard landing
+    tracking_cost: float = 0.0  #: per second and metre of |x1 - site estimate| (dense shaping; 0: off)
     obs_type: str = "dict"
     trail_length: int = 3000  #: rendered trail, in steps
     render_size: int = 400  #: rgb_array frames are (render_size, render_size, 3)
@@ -73,7 +74,7 @@ class LandingConfig:
     #: Fields that only weight the reward: a policy trained on other weights flies the same task
     #: (:func:`agents.sb3_agent.config_differences` lets them differ).
     REWARD_KEYS: ClassVar[frozenset] = frozenset(
-        {"landing_bonus", "error_scale", "speed_cost", "time_cost", "safety_cost", "crash_cost"})
+        {"landing_bonus", "error_scale", "speed_cost", "time_cost", "safety_cost", "crash_cost", "tracking_cost"})
 
     def __post_init__(self):
         for key in ("mass", "inertia", "arm", "gravity"):
@@ -112,7 +113,7 @@ class LandingConfig:
         set_number(self, "Q", low=0)
         set_number(self, "horizon", low=0, low_open=True)
         set_number(self, "dt", low=0, low_open=True, high=self.horizon)
-        for key in ("landing_bonus", "speed_cost", "time_cost", "safety_cost", "crash_cost"):
+        for key in ("landing_bonus", "speed_cost", "time_cost", "safety_cost", "crash_cost", "tracking_cost"):
             set_number(self, key, low=0)
         set_number(self, "error_scale", low=0, low_open=True)
         check_choice("obs_type", self.obs_type, set(OBS_TYPES))

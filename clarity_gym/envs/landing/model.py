@@ -37,7 +37,7 @@ __all__ = [
 
 
 #: The reward's terms, by name in ``info["rewards"]``.
-REWARD_TERMS = ("time", "safety", "landing", "crash")
+REWARD_TERMS = ("time", "safety", "landing", "crash", "tracking")
 
 
 def required_clarity(x2):
@@ -187,8 +187,9 @@ class LandingModel:
             0.0,
         )
         r_crash = np.where(crashed, -cfg.crash_cost, 0.0)
-        rewards = {"time": r_time, "safety": r_safety, "landing": r_landing, "crash": r_crash}
-        reward = r_time + r_safety + r_landing + r_crash
+        r_tracking = -cfg.tracking_cost * np.abs(x[:, 0] - estimate) * cfg.dt
+        rewards = {"time": r_time, "safety": r_safety, "landing": r_landing, "crash": r_crash, "tracking": r_tracking}
+        reward = r_time + r_safety + r_landing + r_crash + r_tracking
         metrics["rewards"] = rewards
         terminated = landed | crashed
         truncated = (step >= cfg.n_steps) & ~terminated
