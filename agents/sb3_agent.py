@@ -26,7 +26,7 @@ from gymnasium import spaces
 from .base import Policy, make_policy, residual_action
 from .options import parse_options
 
-__all__ = ["SB3Policy", "make_ppo", "make_sac", "config_differences"]
+__all__ = ["ResidualModel", "SB3Policy", "make_ppo", "make_sac", "config_differences"]
 
 
 #: Config fields a model may differ in from its evaluation env: those that only shape the observation
@@ -56,7 +56,44 @@ def config_differences(a, b, ignore=OBS_FIELDS) -> list[str]:
     return out
 
 
-class SB3Policy(Policy):
+class ResidualModel(Policy):
+    """A loaded model that may be a residual one (``self.residual``: ``{"policy": SPEC, "scale": s}`` or
+    ``None``): :meth:`from_env` makes its base policy from the env, whose recurrent state is this policy's,
+    and :meth:`add_base` turns the model's actions into ``clip(base + s * model)``."""
+
+    residual: dict | None = None
+    base: Policy | None = None
+    path = None
+
+    @classmethod
+    def from_env(cls, env, **kwargs):
+        """As :meth:`Policy.from_env`; a residual model's base policy is made from ``env`` too."""
+        policy = super().from_env(env, **kwargs)
+        if policy.residual is not None:
+            policy.base = make_policy(policy.residual["policy"], env)
+        return policy
+
+    def initial_state(self, batch_size: int):
+        return None if self.base is None else self.base.initial_state(batch_size)
+
+    def reset(self) -> None:
+        super().reset()
+        if self.base is not None:
+            self.base.reset()
+
+    def add_base(self, observation, actions, state):
+        """``(actions, state)`` as the env takes them: the model's own, or the base's corrected by them."""
+        if self.residual is None:
+            return actions, state
+        if self.base is None:
+            raise ValueError(f"{self.path} is a residual model: make it with {type(self).__name__}.from_env(env) "
+                             "or make_policy")
+        base, state = self.base.act(observation, state, True)
+        base = np.reshape(base, np.shape(actions))
+        return residual_action(base, actions, self.residual["scale"], self.action_space), state
+
+
+class SB3Policy(ResidualModel):
     """A loaded SB3 model (``algo`` ``"ppo"`` or ``"sac"``) behind :class:`agents.base.Policy`."""
 
     def __init__(self, observation_space, action_space, config=None, path=None, algo: str = "ppo", device: str = "cpu",
@@ -93,22 +130,6 @@ class SB3Policy(Policy):
         if self.model.action_space.shape != action_space.shape:
             raise ValueError(f"{p}: model action shape {self.model.action_space.shape} != env's {action_space.shape}")
 
-    @classmethod
-    def from_env(cls, env, **kwargs) -> "SB3Policy":
-        """As :meth:`Policy.from_env`; a residual model's base policy is made from ``env`` too."""
-        policy = super().from_env(env, **kwargs)
-        if policy.residual is not None:
-            policy.base = make_policy(policy.residual["policy"], env)
-        return policy
-
-    def initial_state(self, batch_size: int):
-        return None if self.base is None else self.base.initial_state(batch_size)
-
-    def reset(self) -> None:
-        super().reset()
-        if self.base is not None:
-            self.base.reset()
-
     def _check_task(self, config):
         """The env this policy runs in must be the task the model was trained on (up to :data:`OBS_FIELDS`);
         returns the training env's config (``None`` when the model or the env does not say)."""
@@ -136,13 +157,7 @@ class SB3Policy(Policy):
 
             seen = ego_from_dict(self._ego_model, observation)
         actions, _ = self.model.predict(seen, deterministic=deterministic)
-        if self.residual is None:
-            return actions, state
-        if self.base is None:
-            raise ValueError(f"{self.path} is a residual model: make it with SB3Policy.from_env(env) or make_policy")
-        base, state = self.base.act(observation, state, True)
-        base = np.asarray(base).reshape(np.shape(actions))
-        return residual_action(base, actions, self.residual["scale"], self.action_space), state
+        return self.add_base(observation, actions, state)
 
 
 def _same_space(a: spaces.Space, b: spaces.Space) -> bool:

@@ -20,9 +20,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .base import Policy, make_policy, residual_action
+from .base import Policy
 from .options import parse_options
-from .sb3_agent import OBS_FIELDS, _same_space, config_differences
+from .sb3_agent import OBS_FIELDS, ResidualModel, _same_space, config_differences
 
 __all__ = ["TeamRowsBase", "TeamSB3Policy", "make_team_ppo", "make_team_sac"]
 
@@ -30,7 +30,7 @@ __all__ = ["TeamRowsBase", "TeamSB3Policy", "make_team_ppo", "make_team_sac"]
 VECTOR_KEYS = ("robot_rows", "row_reward")
 
 
-class TeamSB3Policy(Policy):
+class TeamSB3Policy(ResidualModel):
     """A loaded SB3 policy acting for every robot of a team (see the module docstring)."""
 
     def __init__(self, observation_space, action_space, config=None, path=None, algo: str = "ppo", device: str = "cpu",
@@ -74,22 +74,6 @@ class TeamSB3Policy(Policy):
         if self.residual is not None and not self._from_dict:
             raise ValueError(f"{self.path} corrects {self.residual['policy']!r}, which reads the team's dict "
                              f"observation: run it in an env with obs_type='dict'")
-
-    @classmethod
-    def from_env(cls, env, **kwargs) -> "TeamSB3Policy":
-        """As :meth:`Policy.from_env`; a residual model's base team policy is made from ``env`` too."""
-        policy = super().from_env(env, **kwargs)
-        if policy.residual is not None:
-            policy.base = make_policy(policy.residual["policy"], env)
-        return policy
-
-    def initial_state(self, batch_size: int):
-        return None if self.base is None else self.base.initial_state(batch_size)
-
-    def reset(self) -> None:
-        super().reset()
-        if self.base is not None:
-            self.base.reset()
 
     def _check_task(self, config):
         """The training env's config (``None`` when the model does not say); ``ValueError`` when this env
@@ -137,13 +121,7 @@ class TeamSB3Policy(Policy):
         obs = self.robot_observations(observation)
         actions, _ = self.model.predict(obs, deterministic=deterministic)
         B = len(next(iter(obs.values()))) // self.team_model.n_robots
-        actions = np.asarray(actions).reshape(B, self.team_model.n_robots, -1)
-        if self.residual is None:
-            return actions, state
-        if self.base is None:
-            raise ValueError(f"{self.path} is a residual model: make it with TeamSB3Policy.from_env(env) or make_policy")
-        base, state = self.base.act(observation, state, True)
-        return residual_action(np.reshape(base, actions.shape), actions, self.residual["scale"], self.action_space), state
+        return self.add_base(observation, np.asarray(actions).reshape(B, self.team_model.n_robots, -1), state)
 
 
 class TeamRowsBase:
