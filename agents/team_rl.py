@@ -42,7 +42,7 @@ class TeamSB3Policy(ResidualModel):
         if trust not in (True, False):
             raise ValueError(f"{where} option 'trust' must be 0 or 1, got {trust!r}")
         if config is None or not hasattr(config, "robot_config"):
-            raise ValueError(f"{where} needs a team env config (ClarityCoverageTeam-v0 or ClarityCoverageTeamDecay-v0), got {config!r}")
+            raise ValueError(f"{where} needs a team env config (ClarityCoverageTeam-v0 or ClarityCoverageTeamDecay-v0), got {type(config).__name__}")
         from clarity_gym.envs.team import TeamModel
         from clarity_gym.sb3 import load_policy
 
