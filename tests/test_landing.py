@@ -314,3 +314,28 @@ def test_each_bound_is_enforced(index, value, crashed):
     st.x[0, index] = value
     m = model.metrics(st)
     assert bool(m["crashed"][0]) is crashed and not m["landed"][0]
+
+
+def test_tracking_shaping_applies_below_its_altitude_only():
+    """``tracking_cost`` charges ``|x1 - estimate| dt`` while ``x2 <= tracking_altitude`` and nothing above;
+    the default (0) leaves the reward as it was."""
+    from agents import make_policy
+
+    env = gym.make(ENV_ID, tracking_cost=5.0, tracking_altitude=3.0)
+    plain = gym.make(ENV_ID)
+    policy = make_policy("cbf-qp", env)
+    obs, _ = env.reset(seed=1)
+    plain.reset(seed=1)
+    charged = 0
+    while True:
+        a = policy.predict(obs)[0]
+        obs, r, term, trunc, info = env.step(a)
+        _, r_plain, *_ = plain.step(a)
+        st = env.unwrapped.state
+        expect = -5.0 * abs(st.x[0, 0] - st.estimate[0]) * 0.01 if st.x[0, 1] <= 3.0 else 0.0
+        assert info["rewards"]["tracking"] == pytest.approx(expect, abs=1e-12)
+        assert r == pytest.approx(r_plain + expect, abs=1e-9)
+        charged += expect < 0
+        if term or trunc:
+            break
+    assert charged > 10

@@ -66,7 +66,8 @@ class LandingConfig:
     time_cost: float = 0.1  #: per second in the air
     safety_cost: float = 10.0  #: per second and unit of constraint violation max(-h, 0)
     crash_cost: float = 10.0  #: for leaving the bounds, flipping or a hard landing
-    tracking_cost: float = 0.0  #: per second and metre of |x1 - site estimate| (dense shaping; 0: off)
+    tracking_cost: float = 0.0  #: per second and metre of |x1 - site estimate| below tracking_altitude (0: off)
+    tracking_altitude: float = math.inf  #: m; the tracking cost applies where x2 <= tracking_altitude
     obs_type: str = "dict"
     trail_length: int = 3000  #: rendered trail, in steps
     render_size: int = 400  #: rgb_array frames are (render_size, render_size, 3)
@@ -74,7 +75,8 @@ class LandingConfig:
     #: Fields that only weight the reward: a policy trained on other weights flies the same task
     #: (:func:`agents.sb3_agent.config_differences` lets them differ).
     REWARD_KEYS: ClassVar[frozenset] = frozenset(
-        {"landing_bonus", "error_scale", "speed_cost", "time_cost", "safety_cost", "crash_cost", "tracking_cost"})
+        {"landing_bonus", "error_scale", "speed_cost", "time_cost", "safety_cost", "crash_cost", "tracking_cost",
+         "tracking_altitude"})
 
     def __post_init__(self):
         for key in ("mass", "inertia", "arm", "gravity"):
@@ -116,6 +118,8 @@ class LandingConfig:
         for key in ("landing_bonus", "speed_cost", "time_cost", "safety_cost", "crash_cost", "tracking_cost"):
             set_number(self, key, low=0)
         set_number(self, "error_scale", low=0, low_open=True)
+        if self.tracking_altitude != math.inf:
+            set_number(self, "tracking_altitude", low=0)
         check_choice("obs_type", self.obs_type, set(OBS_TYPES))
         set_number(self, "trail_length", low=0, integer=True)
         set_number(self, "render_size", low=16, integer=True)
