@@ -8,9 +8,10 @@ model acts for each robot, and the actions are stacked ``(B, n_robots, 2)``. ``P
 (``.safetensors``; a pickled SB3 zip only with ``trust=1``), as for ``ppo:PATH``. The env must be the task
 the model was trained on (every config field equal except ``obs_type``, ``ego_pool`` and ``obs_keys``),
 else ``ValueError`` naming the differing fields; the ``dict`` observation must carry the maps of the model's
-``obs_keys`` (``decay``, ``estimate``), from which the robots' pooled ones are computed. A residual model (trained with ``residual = "team-lloyd"``)
-corrects a team policy: the joint action is ``clip(base + scale * model)``
-(:func:`agents.base.residual_action`); it needs the env's ``dict`` observation, which the base reads.
+``obs_keys`` (``decay``, ``estimate``), from which the robots' pooled ones are computed. A residual model
+(trained with ``residual = "team-lloyd"``) corrects a team policy: the joint action is
+``clip(base + scale * model)`` (:func:`agents.base.residual_action`); it needs the env's ``dict``
+observation, which the base reads.
 """
 
 from __future__ import annotations

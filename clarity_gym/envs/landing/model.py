@@ -187,10 +187,13 @@ class LandingModel:
             0.0,
         )
         r_crash = np.where(crashed, -cfg.crash_cost, 0.0)
-        low = x[:, 1] <= cfg.tracking_altitude
-        r_tracking = np.where(low, -cfg.tracking_cost * np.abs(x[:, 0] - estimate) * cfg.dt, 0.0)
+        if cfg.tracking_cost:
+            low = x[:, 1] <= cfg.tracking_altitude
+            r_tracking = np.where(low, -cfg.tracking_cost * np.abs(x[:, 0] - estimate) * cfg.dt, 0.0)
+        else:
+            r_tracking = np.zeros(B)
         rewards = {"time": r_time, "safety": r_safety, "landing": r_landing, "crash": r_crash, "tracking": r_tracking}
-        reward = r_time + r_safety + r_landing + r_crash + r_tracking
+        reward = sum(rewards.values())
         metrics["rewards"] = rewards
         terminated = landed | crashed
         truncated = (step >= cfg.n_steps) & ~terminated
