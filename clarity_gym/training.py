@@ -213,7 +213,8 @@ def train(
     ``torch.set_num_threads`` (1 is fastest for small MLPs on CPU). ``callback``: an SB3 callback run
     with the others (e.g. :mod:`clarity_gym.distributed`'s validation scores). Every argument is checked before
     anything is written. Ctrl-C or SIGTERM stops training cleanly and still saves the model and the policy
-    file (``interrupted`` and ``stopped_by`` are set).
+    file (``interrupted`` and ``stopped_by`` are set). The logs are closed on return (continue training
+    from ``model.zip``).
     """
     import importlib.util
 
@@ -239,7 +240,7 @@ def train(
     kw = {**hp.pop("env_kwargs", {}), **(env_kwargs or {})}
     normalize_reward = bool(hp.pop("normalize_reward", False))
     policy = hp.pop("policy", None)
-    residual = _residual(env_id, kw, hp.pop("residual", None), hp.pop("residual_scale", None))
+    base, residual = _residual(env_id, kw, hp.pop("residual", None), hp.pop("residual_scale", None))
     if threads is not None:
         torch.set_num_threads(int(threads))
     out = Path(out_dir)
@@ -252,12 +253,11 @@ def train(
     if residual is not None:  # outside the shield: the shield filters the composed action
         from .wrappers import VecResidualAction
 
-        base = residual[0]
         if kw.get("robot_rows"):
             from agents.team_rl import TeamRowsBase
 
             base = TeamRowsBase(base, venv.unwrapped.venv)
-        venv = VecResidualAction(venv, base, residual[1]["scale"])
+        venv = VecResidualAction(venv, base, residual["scale"])
     if normalize_reward:
         gamma = hp.get("gamma", 0.99)
         venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
@@ -279,7 +279,7 @@ def train(
     model.set_logger(configure(str(out), formats))
     model.clarity_env_id = env_id
     model.clarity_env_kwargs = kw
-    model.clarity_residual = None if residual is None else residual[1]
+    model.clarity_residual = residual
     bar = _progress_callback(steps, not progress)
     callbacks = [bar]
     if checkpoint_every:
@@ -315,7 +315,7 @@ def train(
         "env_kwargs": kw,
         "normalize_reward": normalize_reward,
         "shield": shield,
-        "residual": None if residual is None else residual[1],
+        "residual": residual,
         "policy": policy,
         "hyperparams": hp,
         "wall_s": wall,
@@ -324,17 +324,18 @@ def train(
     }
     (out / "train.json").write_text(json.dumps(info, indent=2, default=str))
     venv.close()
+    model.logger.close()  # the CSV / TensorBoard writers: complete, and no file left open
     return TrainResult(path, out, int(model.num_timesteps), wall, interrupted, list(getattr(bar, "returns", [])), model,
                        policy_path, stopped_by)
 
 
 def _residual(env_id: str, env_kwargs: dict, spec, scale):
     """``(base policy, {"policy": spec, "scale": scale})`` for the ``residual`` hyper-parameters, or
-    ``None``; the base is made (so checked) on one env of the task. ``ValueError`` naming a bad value."""
+    ``(None, None)``; the base is made (so checked) on one env of the task. ``ValueError`` naming a bad value."""
     if spec is None:
         if scale is not None:
             raise ValueError(f"hyper-parameter 'residual_scale' ({scale!r}) needs 'residual', the base policy's spec")
-        return None
+        return None, None
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"hyper-parameter 'residual' must be a policy spec such as 'landing-nominal', got {spec!r}")
     import gymnasium as gym
