@@ -121,35 +121,37 @@ def main(argv=None) -> int:
     p.add_argument("--seed-start", type=int, default=0, help="first seed (default: %(default)s)")
     p.add_argument("--policies", default="team-lloyd", help="comma-separated team policies to compare (default: %(default)s)")
     args = p.parse_args(argv)
-    if args.seeds < 2 or args.seed_start < 0:
-        p.error(f"--seeds must be at least 2 and --seed-start at least 0, got {args.seeds} and {args.seed_start}")
 
     import gymnasium as gym
     from tqdm.auto import tqdm
 
     import clarity_gym  # noqa: F401
-    from agents import policy_factories
+    from agents import make_policy, policy_factories
     from agents.options import split_policy_specs
+    from clarity_gym.commands import check_at_least, check_env_id, fail
     from clarity_gym.evaluation import evaluate, mean_ci
-    from clarity_gym.evaluation.stats import seed_averages
+    from clarity_gym.evaluation.stats import ratio_ci, seed_averages
 
-    try:
+    try:  # every argument checked before the bound and the episodes
+        check_at_least("--seeds", args.seeds, 2)
+        check_at_least("--seed-start", args.seed_start, 0)
+        check_env_id(args.env)
         env = gym.make(args.env)
+        if not hasattr(env.unwrapped.config, "robot_values"):
+            raise ValueError(f"--env: {args.env} is not a team env id")
         specs = split_policy_specs(args.policies)
-        policies = policy_factories(specs)
+        for spec in specs:
+            make_policy(spec, env)
         seeds = list(range(args.seed_start, args.seed_start + args.seeds))
         bound = np.array([seed_bound(env, s) for s in tqdm(seeds, desc="bound", unit="seed")])
     except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    result = evaluate(args.env, policies, seeds, vector=True)
+        return fail(e)
+    result = evaluate(args.env, policy_factories(specs), seeds, vector=True)
     m, h = mean_ci(bound)
     print(f"{args.env}, seeds {seeds[0]}..{seeds[-1]}: time-averaged mean deficit (steps 1..n), mean ± 95% CI")
     print("| policy | time-avg mean deficit | bound / policy (paired) | largest improvement the bound allows |")
     print("|---|---|---|---|")
     print(f"| lower bound (any policy) | {m:.5f} ± {h:.5f} | | |")
-    from clarity_gym.evaluation.stats import ratio_ci
-
     for spec in specs:
         avg = seed_averages(result, spec, "mean_deficit")
         v = np.array([avg[s] for s in seeds])
