@@ -10,12 +10,9 @@ policy can check that an evaluation env is the same task.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import math
-import signal
-import threading
 import time
 import tomllib
 from dataclasses import dataclass
@@ -23,6 +20,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from ._signals import sigterm_as_ctrl_c as _sigterm_as_ctrl_c
 
 __all__ = ["ALGOS", "TrainResult", "export_for_acting", "load_hyperparams", "make_train_env", "train", "whole_units",
            "HYPERPARAMS_PATH"]
@@ -123,28 +122,6 @@ class TrainResult:
 def whole_units(steps: int, unit: int) -> int:
     """``steps`` rounded to the nearest multiple of ``unit`` (halves up), at least one ``unit``."""
     return max(1, math.floor(steps / unit + 0.5)) * unit
-
-
-@contextlib.contextmanager
-def _sigterm_as_ctrl_c():
-    """While active (main thread, default SIGTERM handling), SIGTERM raises ``KeyboardInterrupt`` as Ctrl-C
-    does, once, while ``state["armed"]``; later ones only mark ``state["got"]``. Restores the handler."""
-    state = {"armed": True, "got": None}
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
-        yield state
-        return
-
-    def handler(signum, frame):
-        first = state["got"] is None
-        state["got"] = "SIGTERM"
-        if first and state["armed"]:
-            raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
-    try:
-        yield state
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _progress_callback(total: int, disable: bool):

@@ -128,3 +128,30 @@ def zero_policy():
     register_policy("test-zero", lambda env, arg=None, **kw: Zero.from_env(env))
     yield
     POLICIES.pop("test-zero")
+
+
+def test_run_counts_are_checked_before_anything_is_allocated(tmp_path, capsys, no_episodes, monkeypatch):
+    """A huge --seeds or sweep is refused, naming the count and the limit, before the seeds or cells are made."""
+    from clarity_gym.evaluation import sweep as sweep_mod
+
+    def boom(*a, **k):
+        raise AssertionError("a cell was built before the sweep's size was checked")
+
+    monkeypatch.setattr(sweep_mod, "_full_config", boom)
+    out = ["--out", str(tmp_path / "o"), "--no-progress"]
+    line = _fails(capsys, ["evaluate", "--policies", "greedy", "--seeds", str(10**12), *out], str(10**12),
+                  "--max-runs", "100000")
+    assert "1 policies" in line
+    _fails(capsys, ["evaluate", "--policies", "greedy,ergodic-uniform", "--seeds", "3", "--max-runs", "5", *out],
+           "6 runs", "5")
+    _fails(capsys, ["evaluate", "--max-runs", "0", *out], "--max-runs", "0")
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'env = "ClarityCoverageDecay-v0"\npolicies = ["greedy"]\nseeds = {10**12}\n')
+    _fails(capsys, ["sweep", str(spec), *out], str(10**12), "seeds", "--max-runs")
+    values = "[" + ", ".join(str(0.01 * (i + 1)) for i in range(10)) + "]"
+    spec.write_text('env = "ClarityCoverageDecay-v0"\npolicies = ["greedy"]\nseeds = 1\n[sweep]\n'
+                    + "".join(f"{k} = {values}\n" for k in ("R", "Q", "horizon", "dt", "cap", "a", "b")))
+    _fails(capsys, ["sweep", str(spec), *out], "10000000 cells", "--max-runs")
+    spec.write_text('env = "ClarityCoverageDecay-v0"\nmode = "random"\nsamples = 1000000000\nseeds = 1\n'
+                    '[policies]\ngreedy = {}\n"ergodic-clarity" = { modes = [3, 4, 5] }\n')
+    _fails(capsys, ["sweep", str(spec), *out], "4000000000 cells", "--max-runs")

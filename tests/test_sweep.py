@@ -156,6 +156,50 @@ def test_bad_specs_fail_before_any_episode(tmp_path, capsys, monkeypatch, text, 
     assert "missing.toml" in capsys.readouterr().err
 
 
+def test_a_sweep_prints_its_size_first_and_honours_max_runs(tmp_path, capsys):
+    spec, out = tmp_path / "s.toml", tmp_path / "out"
+    spec.write_text('env = "ClarityCoverageDecay-v0"\nseeds = 2\nsteps = 2\npolicies = ["greedy"]\n[sweep]\n'
+                    "R = [0.02, 0.05]\n")
+    assert main(["sweep", str(spec), "--out", str(out), "--no-progress", "--max-runs", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "2 cells" in err and "= 4 runs" in err and "limit of 3" in err and "--max-runs 4" in err
+    assert not out.exists()
+    assert main(["sweep", str(spec), "--out", str(out), "--no-progress", "--max-runs", "4"]) == 0
+    assert capsys.readouterr().out.startswith("sweep s.toml: 2 cells x 2 seeds = 4 runs")
+    huge = load_spec(_write(tmp_path, 'env = "ClarityCoverageDecay-v0"\npolicies = ["greedy"]\nseeds = 1000000000000\n'))
+    assert len(huge.seeds) == 10**12  # counted, not listed
+    with pytest.raises(ValueError, match="1000000000000 seeds = 1000000000000 runs is over the limit of 100000"):
+        plan_cells(huge)
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "spec.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "policies, named",
+    [
+        ('policies = ["ppo:evil.zip"]', "evil.zip"),
+        ('policies = ["ppo:m.safetensors,trust=1"]', "trust"),
+        ('policies = ["sac:m; TRUST = 1"]', "TRUST"),
+        ("[policies]\nppo = { trust = 1 }", "trust"),
+        ('[policies]\n"ppo:evil.zip,trust=1" = {}', "evil.zip"),
+        ('[policies]\nppo = { "m.zip,trust" = 1 }', "m.zip"),
+    ],
+)
+def test_a_spec_names_no_code(tmp_path, policies, named):
+    """Nothing read from a spec grants trust or names a pickle or a module to import."""
+    with pytest.raises(ValueError, match="never") as e:
+        load_spec(_write(tmp_path, f'env = "ClarityCoverageDecay-v0"\n{policies}\n'))
+    assert named in str(e.value)
+    with pytest.raises(ValueError, match="not a registered env id") as e:
+        load_spec(_write(tmp_path, 'env = "os:ClarityCoverageDecay-v0"\npolicies = ["greedy"]\n'))
+    assert "'os:ClarityCoverageDecay-v0'" in str(e.value)
+    assert load_spec(_write(tmp_path, 'env = "ClarityCoverageDecay-v0"\npolicies = ["ppo:m.safetensors"]\n'))
+
+
 def test_a_cell_key_of_digits_stays_text(tmp_path):
     path = tmp_path / "sweep.csv"
     path.write_text("cell,seed,R\n0012345678901234,3,0.5\n1234e56789012345,4,1\n")

@@ -86,8 +86,17 @@ def add_parser(sub):
         "every other policy, with 95%% CIs",
     )
     p.add_argument("--paired-metric", default="mean_deficit", help="metric of --paired (default: %(default)s)")
+    add_max_runs_option(p, "policies x seeds")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
+
+
+def add_max_runs_option(p, what: str) -> None:
+    """``--max-runs N``: the most runs (episodes) the command starts."""
+    from clarity_gym.evaluation.harness import MAX_RUNS
+
+    p.add_argument("--max-runs", type=int, default=MAX_RUNS, metavar="N",
+                   help=f"refuse to start more than N runs ({what}) (default: %(default)s)")
 
 
 def add_ray_option(p, note: str = "") -> None:
@@ -108,19 +117,10 @@ def run(args) -> int:
 
     from agents import POLICIES, policy_factories
     from agents.options import parse_assignments, split_policy_specs
+    from clarity_gym._signals import EXIT_STATUS, sigterm_as_ctrl_c, stop_message
     from clarity_gym.distributed import ray_executor, require_ray
-    from clarity_gym.evaluation import (
-        RELATIVE_CI,
-        CsvWriter,
-        default_metric,
-        evaluate,
-        format_table,
-        paired_differences,
-        plot_metric,
-        seed_independent_policies,
-        summary_rows,
-        write_csv,
-    )
+    from clarity_gym.evaluation import CsvWriter, evaluate, write_csv
+    from clarity_gym.evaluation.harness import check_runs
 
     from . import check_at_least, check_env_id, check_out_dir, fail
 
@@ -139,6 +139,9 @@ def run(args) -> int:
         check_at_least("--seed-start", args.seed_start, 0)
         check_at_least("--steps", args.steps, 1)
         check_at_least("--chunk", args.chunk, 1)
+        check_at_least("--max-runs", args.max_runs, 1)
+        check_runs(f"--seeds {args.seeds} x {len(specs)} policies", args.seeds * len(specs), args.max_runs,
+                   "--max-runs")
         if args.chunk is not None and not (args.vector or args.ray is not None):
             raise ValueError("--chunk sets the seeds of a vector env run: it needs --vector or --ray")
         if args.ray is not None:
@@ -152,29 +155,60 @@ def run(args) -> int:
         out = check_out_dir(args.out)
     except ValueError as e:
         return fail(e)
-    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
     csv_path = out / "metrics.csv"
     with contextlib.ExitStack() as stack:
         try:
             executor = stack.enter_context(ray_executor(args.ray))
         except ValueError as e:
             return fail(e)
+        term = stack.enter_context(sigterm_as_ctrl_c(replace=True))  # after Ray, which sets its own
         with CsvWriter(csv_path) as csv:
             try:
                 result = evaluate(args.env, policy_factories(specs), seeds, env_kwargs, args.steps, not args.no_progress,
-                                  args.vector, metrics=required, on_run=csv.add, chunk=args.chunk, executor=executor)
+                                  args.vector, metrics=required, on_run=csv.add, chunk=args.chunk, executor=executor,
+                                  max_runs=None)
             except ValueError as e:  # a bad env override, policy option or metric: say which
                 kept = f" ({csv.runs} finished runs kept in {csv_path})" if csv.runs else ""
                 return fail(f"{e}{kept}")
+            except KeyboardInterrupt:  # before the first run (building the env or the policies)
+                result = None
             except Exception:
                 if csv.runs:
                     print(f"{csv.runs} finished runs kept in {csv_path}", file=sys.stderr)
                 raise
-    if executor is not None and result.runs:  # rows streamed as tasks finished: now in policy and seed order
-        write_csv(result, csv_path)
-    if not result.runs:
-        print("interrupted before any run finished", file=sys.stderr)
-        return 130
+            finally:
+                term["armed"] = False  # a SIGTERM from here on waits for the table and the plot
+        stopped = term["got"] or "SIGINT"
+        if result is None or not result.runs:
+            print(f"{stop_message(stopped)} before any run finished", file=sys.stderr)
+            return EXIT_STATUS[stopped]
+        if executor is not None or result.interrupted:  # in policy and seed order, exactly the result's runs
+            write_csv(result, csv_path)
+        failed = _report(args, result, metrics, csv_path, out, seeds)
+        if failed is not None:
+            return failed
+        if result.interrupted or term["got"]:
+            print(f"{stop_message(stopped)}: the table, the CSV and the plot cover the {len(result.runs)} finished "
+                  "runs", file=sys.stderr)
+            return EXIT_STATUS[stopped]
+        return 0
+
+
+def _report(args, result, metrics, csv_path, out, seeds) -> int | None:
+    """Print the table (and the paired differences) and write the plot; the exit status of an error."""
+    from clarity_gym.evaluation import (
+        RELATIVE_CI,
+        default_metric,
+        format_table,
+        paired_differences,
+        plot_metric,
+        seed_independent_policies,
+        summary_rows,
+    )
+
+    from . import fail
+
     try:  # the metrics were checked at reset; an entry missing at some step is still named
         rows = summary_rows(result, metrics)
         paired = paired_differences(result, args.paired, args.paired_metric) if args.paired is not None else None
@@ -196,10 +230,7 @@ def run(args) -> int:
     metric = args.metric or default_metric(result)
     png_path = plot_metric(result, out / f"{metric}.png", metric)
     print(f"wrote {csv_path}\nwrote {png_path}")
-    if result.interrupted:
-        print("interrupted: the table and the CSV cover the finished runs only", file=sys.stderr)
-        return 130
-    return 0
+    return None
 
 
 #: Config keys that some env configs accept as ``"random"`` (drawn from the episode's seed).

@@ -11,7 +11,7 @@ from pathlib import Path
 
 
 def add_parser(sub):
-    from .evaluate import add_ray_option
+    from .evaluate import add_max_runs_option, add_ray_option
 
     p = sub.add_parser(
         "sweep",
@@ -21,6 +21,7 @@ def add_parser(sub):
     p.add_argument("spec", type=Path, help="the sweep's TOML file")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: outputs/sweep/<spec name>)")
     add_ray_option(p)
+    add_max_runs_option(p, "cells x seeds, counting those already in the table")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -55,26 +56,18 @@ def _check_policies(spec, cells) -> dict:
 
 
 def run(args) -> int:
+    from clarity_gym._signals import EXIT_STATUS, sigterm_as_ctrl_c, stop_message
     from clarity_gym.distributed import ray_executor, require_ray
-    from clarity_gym.evaluation import format_table
-    from clarity_gym.evaluation.sweep import (
-        SweepTable,
-        default_metric,
-        load_spec,
-        plan_cells,
-        plot_sweep,
-        run_sweep,
-        summarise,
-        swept_keys,
-        write_parquet,
-    )
+    from clarity_gym.evaluation.sweep import SweepTable, check_size, load_spec, plan_cells, run_sweep, swept_keys
 
-    from . import check_env_id, check_out_dir, fail
+    from . import check_at_least, check_env_id, check_out_dir, fail
 
     out = args.out or Path("outputs") / "sweep" / args.spec.stem
     try:
+        check_at_least("--max-runs", args.max_runs, 1)
         spec = load_spec(args.spec)
         check_env_id(spec.env_id)
+        n_cells, n_runs = check_size(spec, args.max_runs, "--max-runs")
         keys = swept_keys(spec)
         if spec.heatmap is not None:
             bad = [k for k in spec.heatmap if k not in keys]
@@ -82,7 +75,10 @@ def run(args) -> int:
                 raise ValueError(f"sweep spec heatmap keys {bad} are not swept; swept: {keys}")
         if args.ray is not None:
             require_ray()
-        cells = plan_cells(spec)
+        up_to = "up to " if spec.mode == "random" else ""  # random draws may land on the same cell
+        print(f"sweep {args.spec.name}: {up_to}{n_cells} cells x {len(spec.seeds)} seeds = {up_to}{n_runs} runs "
+              f"(at most --max-runs {args.max_runs})", flush=True)
+        cells = plan_cells(spec, max_runs=None)
         factories = _check_policies(spec, cells)
         out = check_out_dir(out)
         table = SweepTable(out / "sweep.csv")
@@ -94,7 +90,25 @@ def run(args) -> int:
             executor = stack.enter_context(ray_executor(args.ray))
         except ValueError as e:
             return fail(e)
-        result = run_sweep(spec, cells, factories, table, executor, progress=not args.no_progress)
+        term = stack.enter_context(sigterm_as_ctrl_c(replace=True))  # after Ray, which sets its own
+        try:
+            result = run_sweep(spec, cells, factories, table, executor, progress=not args.no_progress)
+        finally:
+            term["armed"] = False  # a SIGTERM from here on waits for the table and the plots
+        stopped = term["got"] or "SIGINT"
+        _report(args, spec, cells, table, keys, heatmap, out, result)
+        if result.interrupted or term["got"]:
+            print(f"{stop_message(stopped)}: the table keeps the finished rows; run the same command again to resume",
+                  file=sys.stderr)
+            return EXIT_STATUS[stopped]
+    return 0
+
+
+def _report(args, spec, cells, table, keys, heatmap, out, result) -> None:
+    """Print the summary table; write the Parquet copy (read back from the CSV) and the plots."""
+    from clarity_gym.evaluation import format_table
+    from clarity_gym.evaluation.sweep import SweepTable, default_metric, plot_sweep, summarise, write_parquet
+
     metric = spec.metric or default_metric(table.columns)
     print(f"sweep {args.spec.name}: {spec.env_id}, {len(cells)} cells x {len(spec.seeds)} seeds; ran "
           f"{len(result.rows)}, skipped {result.skipped} already in the table")
@@ -102,11 +116,7 @@ def run(args) -> int:
     print(format_table(summarise(cells, table, metric, keys)))
     paths = [table.path] if table.rows else []
     if table.rows:
-        paths += [p for p in [write_parquet(table, out / "sweep.parquet")] if p is not None]
+        paths += [p for p in [write_parquet(SweepTable(table.path), out / "sweep.parquet")] if p is not None]
         paths += plot_sweep(cells, table, metric, keys, heatmap, out)
     for p in paths:
         print(f"wrote {p}")
-    if result.interrupted:
-        print("interrupted: the table keeps the finished rows; run the same command again to resume", file=sys.stderr)
-        return 130
-    return 0

@@ -102,9 +102,10 @@ def run(args) -> int:
         shutil.copyfile(result.policy_path, dst)
         print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB, for acting)")
     if result.interrupted:
-        how = "terminated (SIGTERM)" if result.stopped_by == "SIGTERM" else "interrupted"
-        print(f"{how}: the saved model is the one at that point", file=sys.stderr)
-        return 143 if result.stopped_by == "SIGTERM" else 130
+        from clarity_gym._signals import EXIT_STATUS, stop_message
+
+        print(f"{stop_message(result.stopped_by)}: the saved model is the one at that point", file=sys.stderr)
+        return EXIT_STATUS[result.stopped_by or "SIGINT"]
     return 0
 
 

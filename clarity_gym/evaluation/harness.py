@@ -11,10 +11,22 @@ from typing import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from .._signals import held_signals
 from .chunks import DEFAULT_CHUNK, ChunkResult, RunRecord, plan_chunks, run_local
 from .runner import rollout, scalar_entries
 
-__all__ = ["EvaluationResult", "RunRecord", "evaluate"]
+__all__ = ["MAX_RUNS", "EvaluationResult", "RunRecord", "check_runs", "evaluate"]
+
+#: Runs (policies x seeds) an evaluation or a sweep (cells x seeds) does unless told more (``--max-runs``).
+MAX_RUNS = 100_000
+
+
+def check_runs(what: str, runs: int, max_runs: int | None, flag: str = "max_runs") -> None:
+    """``ValueError`` naming ``what`` (how the count is made up) and the limit when ``runs`` exceeds
+    ``max_runs`` (``None``: no limit)."""
+    if max_runs is not None and runs > max_runs:
+        raise ValueError(f"{what} = {runs} runs is over the limit of {max_runs} runs; pass "
+                         f"{flag}{' ' if flag.startswith('-') else '='}{runs} to run them")
 
 
 @dataclass
@@ -53,6 +65,7 @@ def evaluate(
     on_run: Callable[[RunRecord], None] | None = None,
     chunk: int | None = None,
     executor: Callable[[list], Iterable[ChunkResult]] | None = None,
+    max_runs: int | None = MAX_RUNS,
 ) -> EvaluationResult:
     """Run every policy on every seed: ``policies`` maps a label to an object with SB3's ``predict`` or to
     a factory ``env -> such an object`` (called with the evaluation env before any run, so a bad policy
@@ -74,7 +87,9 @@ def evaluate(
 
     ``metrics``: names that must be recorded (an ``info`` entry at reset, or ``return``), checked before any
     run (``ValueError`` naming the missing ones). ``on_run(record)`` is called as each run finishes (e.g.
-    :class:`~clarity_gym.evaluation.report.CsvWriter`'s ``add``), so a crash keeps what it wrote.
+    :class:`~clarity_gym.evaluation.report.CsvWriter`'s ``add``), so a crash keeps what it wrote; a run is
+    added to the result and handed to ``on_run`` with Ctrl-C and SIGTERM held, so both or neither have it.
+    More than ``max_runs`` runs (policies x seeds; ``None``: no limit) is a ``ValueError`` before any.
     """
     import gymnasium as gym
     from tqdm.auto import tqdm
@@ -84,7 +99,11 @@ def evaluate(
     if not isinstance(policies, Mapping):
         raise TypeError(f"policies must map labels to policies or factories env -> policy, got {policies!r}")
     env_kwargs = dict(env_kwargs or {})
-    labels, seeds = list(policies), [int(s) for s in seeds]
+    labels = list(policies)
+    if hasattr(seeds, "__len__"):  # counted before the seeds are
+        check_runs(f"{len(labels)} policies x {len(seeds)} seeds", len(labels) * len(seeds), max_runs)
+    seeds = [int(s) for s in seeds]
+    check_runs(f"{len(labels)} policies x {len(seeds)} seeds", len(labels) * len(seeds), max_runs)
     if not labels or not seeds:
         raise ValueError(f"need at least one policy and one seed, got policies={labels!r}, seeds={seeds!r}")
     if max_steps is not None and max_steps < 1:
@@ -113,10 +132,11 @@ def evaluate(
         def finished(record):
             if (record.policy, record.seed) in seen:
                 raise RuntimeError(f"run {record.policy!r} seed {record.seed} came back twice")
-            seen.add((record.policy, record.seed))
-            result.runs.append(record)
-            if on_run is not None:
-                on_run(record)
+            with held_signals():
+                seen.add((record.policy, record.seed))
+                result.runs.append(record)
+                if on_run is not None:
+                    on_run(record)
 
         if executor is not None:
             bar = tqdm(total=len(labels) * len(seeds), disable=not progress, unit="episode", dynamic_ncols=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from pathlib import Path
@@ -10,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._signals import held_signals
 from .stats import SUMMARY_METRICS, student_t_975
 
 if TYPE_CHECKING:
@@ -47,29 +49,35 @@ def format_table(rows: list[dict]) -> str:
 class CsvWriter:
     """Long-format CSV written run by run: one row per (policy, seed, step) with every recorded metric.
 
-    The file is created at the first :meth:`add` (header: that run's metrics) and flushed after each run,
-    so whatever stops an evaluation leaves the finished runs in it. Use as a context manager or
-    :meth:`close`.
+    The file is created at the first :meth:`add` (header: that run's metrics); each run is written whole
+    in one write (Ctrl-C and SIGTERM held meanwhile, :func:`~clarity_gym._signals.held_signals`) and
+    flushed, so whatever stops an evaluation leaves the finished runs in it and no part of another. Use as
+    a context manager or :meth:`close`.
     """
 
     def __init__(self, path: Path):
         self.path = Path(path)
         self.runs = 0
-        self._file = self._writer = self._names = None
+        self._file = self._names = None
 
     def add(self, record) -> None:
-        if self._file is None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = self.path.open("w", newline="")
-            self._writer = csv.writer(self._file)
-            self._names = list(record.metrics)
-            self._writer.writerow(["policy", "seed", "step", *self._names])
+        header = self._file is None
+        names = list(record.metrics) if header else self._names
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        if header:
+            writer.writerow(["policy", "seed", "step", *names])
         n = len(next(iter(record.metrics.values())))
-        cols = [record.metrics.get(m) for m in self._names]
+        cols = [record.metrics.get(m) for m in names]
         for i in range(n):
-            self._writer.writerow([record.policy, record.seed, i, *("" if c is None else repr(float(c[i])) for c in cols)])
-        self._file.flush()
-        self.runs += 1
+            writer.writerow([record.policy, record.seed, i, *("" if c is None else repr(float(c[i])) for c in cols)])
+        with held_signals():
+            if header:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._file, self._names = self.path.open("w", newline=""), names
+            self._file.write(buf.getvalue())
+            self._file.flush()
+            self.runs += 1
 
     def close(self) -> None:
         if self._file is not None:

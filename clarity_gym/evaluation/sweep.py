@@ -27,6 +27,10 @@ A cell is one env config and one policy spec; its key is a hash of its full conf
 field of the env's resolved config, the policy spec, the step limit), so a re-run skips the (cell, seed)
 rows already in the table, however the spec spelled them. Rows carry ``<info key>_final`` and
 ``<info key>_avg`` (time average over steps 1..n) of every recorded metric, ``return``, ``steps``.
+
+Nothing in a spec names code: ``env`` is a registered env id, policies are registered names with plain
+options (never ``trust``, never a ``.zip``). A plan of more than ``max_runs`` runs (cells x seeds; default
+:data:`~.harness.MAX_RUNS`) is refused before any cell is built (:func:`check_size`).
 """
 
 from __future__ import annotations
@@ -34,22 +38,26 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
 import math
 import os
 import tomllib
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from .._signals import held_signals
 from .chunks import DEFAULT_CHUNK, plan_chunks, run_local
+from .harness import MAX_RUNS, check_runs
 from .stats import SUMMARY_METRICS, mean_ci
 
-__all__ = ["Cell", "SweepSpec", "SweepTable", "episode_summary", "load_spec", "plan_cells", "plot_sweep", "record_row",
-           "run_sweep", "check_range", "read_toml", "summarise", "summary_columns", "write_parquet"]
+__all__ = ["Cell", "SweepSpec", "SweepTable", "check_size", "episode_summary", "load_spec", "plan_cells", "plot_sweep",
+           "record_row", "run_sweep", "check_range", "read_toml", "summarise", "summary_columns", "write_parquet"]
 
 _TOP_KEYS = {"env", "seeds", "seed_start", "steps", "mode", "samples", "sample_seed", "chunk", "metric", "heatmap",
              "config", "sweep", "policies"}
@@ -58,7 +66,7 @@ _TOP_KEYS = {"env", "seeds", "seed_start", "steps", "mode", "samples", "sample_s
 @dataclass
 class SweepSpec:
     env_id: str
-    seeds: list[int]
+    seeds: Sequence[int]  #: a list, or a ``range`` for a count
     policies: dict[str, dict]  #: policy name -> options (a list: swept)
     env: dict = field(default_factory=dict)  #: fixed overrides
     sweep: dict = field(default_factory=dict)  #: swept keys -> list of values or {low, high, log, integer}
@@ -120,6 +128,7 @@ def load_spec(path: Path | str) -> SweepSpec:
     env_id, fixed = d.get("env"), d.get("config", {})
     if not isinstance(env_id, str) or not env_id:
         raise _err(where, f"needs env = \"ENV_ID\", got {env_id!r}")
+    _check_env_id(where, env_id)
     if not isinstance(fixed, dict):
         raise _err(where, f"[config] must be a table of env config overrides, got {fixed!r}")
     seeds = d.get("seeds", 10)
@@ -132,7 +141,7 @@ def load_spec(path: Path | str) -> SweepSpec:
     else:
         n = _int(where, "seeds", seeds, 1)
         start = _int(where, "seed_start", d.get("seed_start", 0), 0)
-        seeds = list(range(start, start + n))
+        seeds = range(start, start + n)
     spec = SweepSpec(env_id, seeds, {}, fixed)
     if "steps" in d:
         spec.max_steps = _int(where, "steps", d["steps"], 1)
@@ -181,19 +190,50 @@ def check_range(where: str, key: str, r: dict, table: str = "[sweep]", kind: str
         raise ValueError(f"{kind} {where}: {table} {key}: a log range needs low > 0, got {r!r}")
 
 
+def _check_env_id(where, env_id: str) -> None:
+    """A registered env id (``module:Id``, which gymnasium would import, is refused)."""
+    import gymnasium as gym
+
+    import clarity_gym  # noqa: F401  (registers the env ids)
+
+    if ":" in env_id or env_id not in gym.registry:
+        raise _err(where, f"env {env_id!r} is not a registered env id; registered: {sorted(clarity_gym.ENV_IDS)}")
+
+
+#: A policy name, an option name.
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def _check_spec_text(where, spec: str) -> None:
+    """A policy spec of a spec file names no code: a plain name, no ``trust`` option, no ``.zip``."""
+    name, _, arg = spec.partition(":")
+    keys = [item.partition("=")[0].strip().lower() for item in re.split(r"[,;]", arg) if "=" in item]
+    if not _NAME.fullmatch(name) or "trust" in keys or ".zip" in spec.lower():
+        raise _err(where, f"policy {spec!r}: a spec file names registered policies and plain options, never "
+                          "'trust' or a pickled '.zip' (those run code)")
+
+
 def _policies(where, p) -> dict[str, dict]:
     if p is None:
         raise _err(where, "needs policies = [\"greedy\", ...] or a [policies] table")
     if isinstance(p, list):
         if not p or not all(isinstance(s, str) and s for s in p):
             raise _err(where, f"'policies' must list policy specs, got {p!r}")
+        for s in p:
+            _check_spec_text(where, s)
         return {s: {} for s in p}
     if not isinstance(p, dict) or not p:
         raise _err(where, f"[policies] must map policy names to option tables, got {p!r}")
     for name, opts in p.items():
         if not isinstance(opts, dict):
             raise _err(where, f"[policies] {name} must be a table of options, got {opts!r}")
+        _check_spec_text(where, name)
         for k, v in opts.items():
+            if not _NAME.fullmatch(k) or k.lower() == "trust":
+                raise _err(where, f"[policies] {name}: option {k!r} is not allowed in a spec file (a plain "
+                                  "option name, never 'trust')")
+            if isinstance(v, list) and not v:
+                raise _err(where, f"[policies] {name}.{k}: a swept option lists at least one value, got []")
             for x in v if isinstance(v, list) else [v]:
                 if isinstance(x, (list, dict)) or (isinstance(x, str) and any(c in x for c in ",:=;")):
                     raise _err(where, f"[policies] {name}.{k}: an option value is a number, a bool or a plain "
@@ -211,6 +251,23 @@ def _policy_specs(policies: dict[str, dict]) -> list[tuple[str, dict]]:
             spec = name + (":" + ",".join(f"{k}={v}" for k, v in chosen.items()) if chosen else "")
             out.append((spec, {f"policy.{k}": v for k, v in chosen.items() if isinstance(opts[k], list)}))
     return out
+
+
+def _n_policy_specs(policies: dict[str, dict]) -> int:
+    """How many specs :func:`_policy_specs` makes, counted, not made."""
+    return sum(math.prod(len(v) if isinstance(v, list) else 1 for v in opts.values()) for opts in policies.values())
+
+
+def check_size(spec: SweepSpec, max_runs: int | None = MAX_RUNS, flag: str = "max_runs") -> tuple[int, int]:
+    """``(cells, runs)`` of the plan, counted before any is made (random mode: at most, as draws may
+    coincide); ``ValueError`` naming the counts and the limit when ``runs`` exceeds ``max_runs``
+    (``None``: no limit)."""
+    envs = spec.samples if spec.mode == "random" else math.prod(len(v) for v in spec.sweep.values())
+    cells = envs * _n_policy_specs(spec.policies)
+    what = (f"sweep of {cells} cells ({envs} env configs x {_n_policy_specs(spec.policies)} policy specs) x "
+            f"{len(spec.seeds)} seeds")
+    check_runs(what, cells * len(spec.seeds), max_runs, flag)
+    return cells, cells * len(spec.seeds)
 
 
 def _env_draws(spec: SweepSpec) -> list[dict]:
@@ -258,9 +315,11 @@ def cell_key(env_id: str, config, spec: str, max_steps) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def plan_cells(spec: SweepSpec) -> list[Cell]:
+def plan_cells(spec: SweepSpec, max_runs: int | None = MAX_RUNS) -> list[Cell]:
     """Every cell of the spec, keyed; each env config is built once (``ValueError`` naming a refused
-    override and its cell). Random draws that land on the same cell are kept once."""
+    override and its cell). Random draws that land on the same cell are kept once. A plan over
+    ``max_runs`` runs is refused first (:func:`check_size`)."""
+    check_size(spec, max_runs)
     specs = _policy_specs(spec.policies)
     cells, seen = [], set()
     for values in _env_draws(spec):
@@ -283,11 +342,10 @@ def plan_cells(spec: SweepSpec) -> list[Cell]:
 def swept_keys(spec: SweepSpec) -> list[str]:
     """Columns that vary across cells: swept env keys, ``policy`` (when more than one), swept options."""
     keys = [k for k, v in spec.sweep.items() if not isinstance(v, list) or len(v) > 1]
-    specs = _policy_specs(spec.policies)
-    if len(specs) > 1:
+    if _n_policy_specs(spec.policies) > 1:
         keys.append("policy")
-    for _, cols in specs:
-        keys += [c for c in cols if c not in keys]
+    for opts in spec.policies.values():
+        keys += [c for k, v in opts.items() if isinstance(v, list) and (c := f"policy.{k}") not in keys]
     return keys
 
 
@@ -352,8 +410,9 @@ _TEXT = frozenset({"cell", "env_id", "policy", "policy_name"})
 
 class SweepTable:
     """The CSV table of a sweep: read at start (a torn last line, from a kill mid-write, is dropped),
-    appended to and flushed chunk by chunk; a row with new columns rewrites the file with the union of
-    columns (written next to it, then moved over it)."""
+    appended to and flushed chunk by chunk, each chunk's rows whole (Ctrl-C and SIGTERM held meanwhile);
+    a row with new columns rewrites the file with the union of columns (written next to it, then moved
+    over it)."""
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
@@ -384,23 +443,24 @@ class SweepTable:
                 self.rows.append({c: v if c in _TEXT else _from_text(v) for c, v in r.items()})
 
     def add(self, rows: list[dict]) -> None:
-        new = [c for r in rows for c in r if c not in self.columns]
-        new = list(dict.fromkeys(new))
-        self.rows += rows
-        self.done |= {(r["cell"], int(r["seed"])) for r in rows}
-        if new:
-            self.columns += new
-            tmp = self.path.with_name(f".{self.path.name}.tmp")
-            with tmp.open("w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(self.columns)
-                w.writerows([_cell_text(r.get(c)) for c in self.columns] for r in self.rows)
-            os.replace(tmp, self.path)
-            return
-        with self.path.open("a", newline="") as f:
-            w = csv.writer(f)
-            w.writerows([_cell_text(r.get(c)) for c in self.columns] for r in rows)
-            f.flush()
+        new = list(dict.fromkeys(c for r in rows for c in r if c not in self.columns))
+        columns = self.columns + new
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        if new:  # the whole table again, with the union of columns
+            w.writerow(columns)
+        w.writerows([_cell_text(r.get(c)) for c in columns] for r in (self.rows + rows if new else rows))
+        with held_signals():  # the file and the rows here change together, or neither
+            if new:
+                tmp = self.path.with_name(f".{self.path.name}.tmp")
+                tmp.write_text(buf.getvalue(), newline="")
+                os.replace(tmp, self.path)
+            else:
+                with self.path.open("a", newline="") as f:
+                    f.write(buf.getvalue())
+            self.columns = columns
+            self.rows += rows
+            self.done |= {(r["cell"], int(r["seed"])) for r in rows}
 
 
 @dataclass
@@ -435,8 +495,9 @@ def run_sweep(spec: SweepSpec, cells: list[Cell], factories: dict[str, Callable]
         for res in results:
             cell = owner[res.index]
             rows = [record_row(cell, r, spec.env_id) for r in res.records]
-            table.add(rows)
-            run.rows += rows
+            with held_signals():  # the table and the run have a chunk's rows, or neither
+                table.add(rows)
+                run.rows += rows
             bar.update(len(rows))
     except KeyboardInterrupt:
         run.interrupted = True
