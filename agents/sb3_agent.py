@@ -70,7 +70,10 @@ class ResidualModel(Policy):
         """As :meth:`Policy.from_env`; a residual model's base policy is made from ``env`` too."""
         policy = super().from_env(env, **kwargs)
         if policy.residual is not None:
-            policy.base = make_policy(policy.residual["policy"], env)
+            from clarity_gym.sb3 import named_by
+
+            with named_by(policy.path):  # the file names its base: no trust, no zip, no cycle
+                policy.base = make_policy(policy.residual["policy"], env)
         return policy
 
     def initial_state(self, batch_size: int):

@@ -19,8 +19,11 @@ SB3 zip only when told to trust it (:func:`load_sb3_model`, the one place that c
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import json
 import math
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,8 +42,13 @@ __all__ = [
     "PolicyFile",
     "SB3VecEnv",
     "TRUST_HINT",
+    "MAX_CHAIN",
+    "MAX_PARAMS",
+    "MAX_WIDTH",
     "check_residual",
+    "check_spec_from_file",
     "load_policy",
+    "named_by",
     "load_sb3_model",
     "make_sb3_vec_env",
     "save_policy",
@@ -179,6 +187,16 @@ _CRITIC = {"ppo": ("mlp_extractor.value_net.", "value_net."), "sac": ("critic.",
 _DROPPED_KWARGS = ("observation_space", "action_space", "lr_schedule", "optimizer_class", "optimizer_kwargs")
 #: The classes a policy file may name, by module: torch activations and SB3 feature extractors.
 _CLASS_MODULES = {"torch.nn": "torch.nn.Module", "stable_baselines3.common.torch_layers": "BaseFeaturesExtractor"}
+#: Largest integer a policy file's constructor arguments may hold (a layer width, a feature size, ...).
+MAX_WIDTH = 1 << 16
+#: Most parameters (actor and critics) a policy file may ask to build, checked before anything is built.
+MAX_PARAMS = 50_000_000
+#: Longest chain of policy files naming policy files (a residual base that is itself a residual model).
+MAX_CHAIN = 4
+#: The policy files whose headers name the policies being made now (innermost last): see :func:`named_by`.
+_CHAIN: contextvars.ContextVar[tuple[Path, ...]] = contextvars.ContextVar("clarity_gym_policy_chain", default=())
+#: A ``trust=`` option anywhere in a spec.
+_TRUST_OPTION = re.compile(r"(?:^|[,;:\s])trust\s*=", re.IGNORECASE)
 
 
 def _algo_class(algo: str):
@@ -237,16 +255,18 @@ def _plain(value, where: str):
 
 
 def _class(module: str, name: str):
+    """The class ``module.name`` if it is a torch activation or one of SB3's own feature extractors."""
     import importlib
 
     import torch
 
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-    base = {"torch.nn": torch.nn.Module, "stable_baselines3.common.torch_layers": BaseFeaturesExtractor}[module]
-    cls = getattr(importlib.import_module(module), name, None)
-    if not (isinstance(cls, type) and issubclass(cls, base)):
-        raise ValueError(f"policy file names {module}.{name}, which is not a {base.__name__} class")
+    base, home = {"torch.nn": (torch.nn.Module, "torch.nn.modules.activation"),
+                  "stable_baselines3.common.torch_layers": (BaseFeaturesExtractor, module)}[module]
+    cls = getattr(importlib.import_module(module), name, None) if isinstance(name, str) and name.isidentifier() else None
+    if not (isinstance(cls, type) and issubclass(cls, base) and cls.__module__ == home):
+        raise ValueError(f"policy file names {module}.{name}, which is not a {base.__name__} class of {home}")
     return cls
 
 
@@ -279,15 +299,24 @@ def _space_data(space: spaces.Space):
 
 
 def _space(data) -> spaces.Space:
-    kind = data.get("type")
+    kind = data.get("type") if isinstance(data, dict) else None
     if kind == "Box":
+        shape = data["shape"]
+        if not (isinstance(shape, list) and len(shape) <= 8 and all(isinstance(n, int) and 0 <= n <= MAX_PARAMS for n in shape)
+                and math.prod(shape) <= MAX_PARAMS):
+            raise ValueError(f"policy file: Box shape {str(shape)[:80]} is not a list of sizes with at most {MAX_PARAMS} elements")
         dtype = np.dtype(data["dtype"])
+        if dtype.kind not in "biuf":
+            raise ValueError(f"policy file: Box dtype {dtype} is not a number type")
         return spaces.Box(_unplain(data["low"]).astype(dtype), _unplain(data["high"]).astype(dtype),
                           tuple(data["shape"]), dtype)
     if kind == "Discrete":
         return spaces.Discrete(int(data["n"]), start=int(data["start"]))
     if kind == "Dict":
-        return spaces.Dict({k: _space(v) for k, v in data["spaces"]})
+        items = data["spaces"]
+        if not (isinstance(items, list) and len(items) <= 64 and all(isinstance(kv, list) and len(kv) == 2 for kv in items)):
+            raise ValueError("policy file: a Dict space must list at most 64 [key, space] pairs")
+        return spaces.Dict({str(k): _space(v) for k, v in items})
     raise ValueError(f"policy file: unknown space type {kind!r}")
 
 
@@ -350,32 +379,153 @@ def _resolve(path) -> Path:
     raise ValueError(f"model file not found: {str(path)!r}")
 
 
+@contextlib.contextmanager
+def named_by(path):
+    """While active, the policies being made are named by the policy file ``path`` (its residual base):
+    :func:`load_policy` then refuses ``trust`` and SB3 zips (nothing read from a file grants trust), a
+    file already in the chain (a cycle) and chains longer than :data:`MAX_CHAIN`."""
+    token = _CHAIN.set(_CHAIN.get() + (Path(path).resolve(),))
+    try:
+        yield
+    finally:
+        _CHAIN.reset(token)
+
+
+def check_spec_from_file(spec, where: str) -> str:
+    """A policy spec read from a file (a policy file's residual base, a hyper-parameter table, a sweep
+    spec): a string naming a baseline or a policy file, never an SB3 zip and never ``trust=``; else a
+    ``ValueError`` naming ``where``. Returns the stripped spec."""
+    if not isinstance(spec, str) or not spec.strip() or len(spec) > 1000:
+        raise ValueError(f"{where}: a policy spec must be a non-empty string of at most 1000 characters, "
+                         f"got {str(spec)[:80]!r}")
+    if _TRUST_OPTION.search(spec):
+        raise ValueError(f"{where}: policy spec {spec!r} asks for trust=; nothing read from a file may grant "
+                         "trust (give trust=1 on the command line, or convert the zip to a policy file)")
+    if re.search(r"\.zip\b", spec, re.IGNORECASE):
+        raise ValueError(f"{where}: policy spec {spec!r} names an SB3 zip; a spec read from a file may name "
+                         "baselines and policy files (.safetensors) only")
+    return spec.strip()
+
+
+def _check_chain(p: Path, trust: bool, is_zip: bool) -> None:
+    chain = _CHAIN.get()
+    if not chain:
+        return
+    origin = chain[-1]
+    if trust or is_zip:
+        raise ValueError(f"{origin} names {p}{' with trust' if trust else ', an SB3 zip'}: a policy file may "
+                         "name baselines and other policy files only, and nothing read from a file grants trust")
+    if p.resolve() in chain:
+        names = " -> ".join(str(c) for c in (*chain, p.resolve()))
+        raise ValueError(f"{p}: policy files name each other in a cycle ({names})")
+    if len(chain) >= MAX_CHAIN:
+        raise ValueError(f"{chain[0]}: its chain of policy files naming policy files is longer than {MAX_CHAIN}")
+
+
+def _check_env_id(env_id, p: Path):
+    """A header's env id: ``None`` or a registered id of this package (nothing else is imported)."""
+    if env_id is None:
+        return None
+    ok = isinstance(env_id, str) and len(env_id) <= 200
+    name = env_id.removeprefix("clarity_gym:") if ok else None
+    spec = gym.registry.get(name) if ok and ":" not in name else None
+    entry = getattr(spec, "entry_point", None)
+    if not (isinstance(entry, str) and entry.startswith("clarity_gym.")):
+        raise ValueError(f"{p}: env_id {str(env_id)[:80]!r} is not a registered clarity_gym id")
+    return env_id
+
+
+def _walk_ints(value, where: str, p: Path):
+    if isinstance(value, bool) or value is None:
+        return
+    if isinstance(value, int):
+        if not 0 <= value <= MAX_WIDTH:
+            raise ValueError(f"{p}: {where} = {value} is outside [0, {MAX_WIDTH}]")
+    elif isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{p}: {where} = {value} is not finite")
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _walk_ints(v, f"{where}[{i}]", p)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _walk_ints(v, f"{where}.{k}", p)
+
+
+def _mlp_params(n_in: int, widths, n_out: int, where: str, p: Path) -> int:
+    if not (isinstance(widths, list) and all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in widths)):
+        raise ValueError(f"{p}: net_arch {where} must be a list of positive layer widths, got {widths!r}")
+    total = 0
+    for w in [*widths, n_out]:
+        total += (n_in + 1) * w
+        n_in = w
+    return total
+
+
+def _check_sizes(header: dict, tensors: dict, obs_space, act_space, p: Path) -> None:
+    """Refuse a header whose constructor arguments would build more than :data:`MAX_PARAMS` parameters,
+    or an actor larger than the weights stored, before anything is built."""
+    kwargs = header["policy_kwargs"]
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"{p}: policy_kwargs must be a mapping, got {type(kwargs).__name__}")
+    _walk_ints(kwargs, "policy_kwargs", p)
+    algo = header["algo"]
+    n_obs = spaces.flatdim(obs_space)
+    n_act = int(np.prod(act_space.shape)) if isinstance(act_space, spaces.Box) else int(act_space.n)
+    net = kwargs.get("net_arch")
+    net = ([64, 64] if algo == "ppo" else [256, 256]) if net is None else net
+    critic_key = "vf" if algo == "ppo" else "qf"
+    pi, critic = (net.get("pi", []), net.get(critic_key, [])) if isinstance(net, dict) else (net, net)
+    if algo == "ppo":
+        actor = _mlp_params(n_obs, pi, n_act, "pi", p) + n_act
+        critics = _mlp_params(n_obs, critic, 1, critic_key, p)
+    else:
+        actor = _mlp_params(n_obs, pi, 2 * n_act, "pi", p)
+        critics = 2 * int(kwargs.get("n_critics", 2) or 0) * _mlp_params(n_obs + n_act, critic, 1, critic_key, p)
+    stored = sum(int(t.numel()) for t in tensors.values())
+    if actor + critics > MAX_PARAMS:
+        raise ValueError(f"{p}: its net_arch asks for {actor + critics:.3g} parameters, more than the limit {MAX_PARAMS:.3g}")
+    if actor > stored:
+        raise ValueError(f"{p}: its net_arch asks for an actor of {actor} parameters, but the file stores {stored}")
+
+
 def load_policy(path, algo: str | None = None, *, trust: bool = False, device: str = "cpu") -> PolicyFile:
     """The acting policy of a policy file (:func:`save_policy`), rebuilt from its weights and plain data
     alone. An SB3 ``.zip`` is refused unless ``trust`` (SB3 unpickles it, running any code inside); then
     it is loaded with :func:`load_sb3_model`. ``algo`` (``"ppo"``/``"sac"``), when given, must be the
-    file's. Anything else is a ``ValueError`` naming the file."""
+    file's. Within :func:`named_by` (a policy named by another file) ``trust`` and zips are refused.
+    Anything else is a ``ValueError`` naming the file."""
     p = _resolve(path)
     with p.open("rb") as f:
         magic = f.read(4)
+    _check_chain(p, bool(trust), magic == b"PK\x03\x04")
     if magic == b"PK\x03\x04":
         model = load_sb3_model(p, algo, trust=trust, device=device)
         from stable_baselines3 import PPO
 
         return PolicyFile(model.policy, "ppo" if isinstance(model, PPO) else "sac", p,
-                          getattr(model, "clarity_env_id", None), dict(getattr(model, "clarity_env_kwargs", {}) or {}),
+                          _check_env_id(getattr(model, "clarity_env_id", None), p),
+                          dict(getattr(model, "clarity_env_kwargs", {}) or {}),
                           pickled=True, residual=check_residual(getattr(model, "clarity_residual", None), str(p)))
     header, tensors = _read_policy_file(p)
+    if header.get("algo") not in _CRITIC:
+        raise ValueError(f"{p}: unknown algo {str(header.get('algo'))[:40]!r}; expected one of {sorted(_CRITIC)}")
     if algo is not None and header["algo"] != algo:
         raise ValueError(f"{p} holds a {header['algo']} policy, not {algo}: load it as '{header['algo']}:{p}'")
-    cls = _algo_class(header["algo"]).policy_aliases.get(header["policy_class"])
+    name = header.get("policy_class")
+    cls = _algo_class(header["algo"]).policy_aliases.get(name) if isinstance(name, str) else None
     if cls is None:
-        raise ValueError(f"{p}: unknown {header['algo']} policy class {header['policy_class']!r}")
+        raise ValueError(f"{p}: unknown {header['algo']} policy class {str(name)[:40]!r}")
+    env_id = _check_env_id(header.get("env_id"), p)
+    residual = check_residual(header.get("residual"), str(p))
     try:
-        policy = cls(_space(header["observation_space"]), _space(header["action_space"]), lambda _: 0.0,
-                     **_unplain(header["policy_kwargs"]))
-    except (TypeError, ValueError, KeyError, AssertionError) as e:
+        obs_space, act_space = _space(header["observation_space"]), _space(header["action_space"])
+        _check_sizes(header, tensors, obs_space, act_space, p)
+        policy = cls(obs_space, act_space, lambda _: 0.0, **_unplain(header["policy_kwargs"]))
+    except (TypeError, KeyError, AssertionError, AttributeError) as e:
         raise ValueError(f"{p}: cannot rebuild its {header['policy_class']} ({type(e).__name__}: {e})") from None
+    except ValueError as e:
+        raise ValueError(str(e) if str(p) in str(e) else f"{p}: cannot rebuild its {header['policy_class']} ({e})") from None
     own = policy.state_dict()
     missing, unexpected = sorted(set(own) - set(tensors)), sorted(set(tensors) - set(own))
     aliased = {k for k in missing if any(own[k].data_ptr() == own[j].data_ptr() for j in tensors if j in own)}
@@ -388,21 +538,23 @@ def load_policy(path, algo: str | None = None, *, trust: bool = False, device: s
     policy.set_training_mode(False)
     policy.to(device)
     env_kwargs = _unplain(header.get("env_kwargs") or {})
-    return PolicyFile(policy, header["algo"], p, header.get("env_id"), env_kwargs,
-                      residual=check_residual(header.get("residual"), str(p)))
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"{p}: env_kwargs must be a mapping, got {type(env_kwargs).__name__}")
+    return PolicyFile(policy, header["algo"], p, env_id, env_kwargs, residual=residual)
 
 
 def check_residual(residual, where: str) -> dict | None:
-    """A residual record ``{"policy": SPEC, "scale": s}`` (``s`` finite, > 0) as plain data, or ``None``;
-    anything else is a ``ValueError`` naming ``where``."""
+    """A residual record ``{"policy": SPEC, "scale": s}`` (``s`` finite, > 0; ``SPEC`` a baseline or a
+    policy file, :func:`check_spec_from_file`) as plain data, or ``None``; anything else is a
+    ``ValueError`` naming ``where``."""
     if residual is None:
         return None
     ok = isinstance(residual, dict) and set(residual) == {"policy", "scale"} and isinstance(residual["policy"], str)
     scale = residual.get("scale") if isinstance(residual, dict) else None
     ok = ok and isinstance(scale, (int, float)) and not isinstance(scale, bool) and math.isfinite(scale) and scale > 0
     if not ok:
-        raise ValueError(f"{where}: residual must be {{'policy': SPEC, 'scale': positive number}}, got {residual!r}")
-    return {"policy": residual["policy"], "scale": float(scale)}
+        raise ValueError(f"{where}: residual must be {{'policy': SPEC, 'scale': positive number}}, got {str(residual)[:200]!r}")
+    return {"policy": check_spec_from_file(residual["policy"], f"{where}: residual base"), "scale": float(scale)}
 
 
 def _read_policy_file(p: Path):
@@ -416,8 +568,10 @@ def _read_policy_file(p: Path):
         raise ValueError(f"{p} is not a policy file (.safetensors) or an SB3 model (.zip): {e}") from None
     try:
         header = json.loads(meta[_FORMAT])
-    except (KeyError, ValueError):
+    except (KeyError, ValueError, RecursionError):
         raise ValueError(f"{p} is a safetensors file but not a clarity_gym policy file (no {_FORMAT!r} header)") from None
+    if not isinstance(header, dict):
+        raise ValueError(f"{p}: its {_FORMAT!r} header is not a JSON object")
     if header.get("format") != _FORMAT or header.get("version") != _VERSION:
         raise ValueError(f"{p}: unsupported policy file format {header.get('format')!r} version {header.get('version')!r}")
     return header, tensors

@@ -117,7 +117,8 @@ def test_the_committed_model_is_a_policy_file_that_acts_as_the_sb3_zip_did():
     obs = _observations(loaded.observation_space)
     want = np.frombuffer(base64.b64decode(REFERENCE_ACTIONS), dtype="<f4").reshape(100, 2)
     got = np.stack([loaded.policy.predict(o, deterministic=True)[0] for o in obs])
-    np.testing.assert_array_equal(got, want)
+    # float32 matrix products differ in their last bits between CPUs (vector width, summation order)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
     # the registry spec finds it without the suffix and runs it in the baselines' dict-observation env
     policy = make_policy(f"ppo:{COMMITTED.with_suffix('')}", gym.make("ClarityCoverageDecay-v0"))
     assert policy.path == COMMITTED
@@ -139,3 +140,108 @@ def test_every_model_load_goes_through_the_safe_loader():
                         continue
                     found.append((str(path.relative_to(ROOT)), who))
     assert found == [("clarity_gym/sb3.py", "_algo_class(algo)")], found
+
+
+# -------------------------------------------------------------- what a policy file's header may name
+def _crafted_policy(path: Path, **header_changes) -> Path:
+    """The committed policy file with its header changed (``None`` removes a key)."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    with safe_open(str(COMMITTED), framework="pt") as f:
+        header = json.loads(f.metadata()["clarity_gym.sb3_policy"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    for k, v in header_changes.items():
+        if v is None:
+            header.pop(k, None)
+        else:
+            header[k] = v
+    save_file(tensors, str(path), metadata={"clarity_gym.sb3_policy": json.dumps(header)})
+    return path
+
+
+def test_a_residual_base_named_by_a_file_never_grants_trust_nor_loads_a_zip(tmp_path):
+    marker = tmp_path / "pwned"
+    evil = _crafted_zip(tmp_path / "other.zip", marker)
+    env = gym.make("ClarityCoverageDecay-v0")
+    for base in (f"ppo:{evil},trust=1", f"ppo:{evil}", f"ppo:{evil.with_suffix('')}, TRUST = 1",
+                 f"cbf-qp:nominal=ppo:{evil},trust=1"):
+        f = _crafted_policy(tmp_path / "m.safetensors", residual={"policy": base, "scale": 0.5})
+        with pytest.raises(ValueError, match=r"m\.safetensors.*(trust|zip)"):
+            make_policy(f"ppo:{f}", env)
+        with pytest.raises(ValueError, match="(trust|zip)"):
+            load_policy(f)
+    # a zip named without its suffix is found by the loader, and refused there (nothing in the text says zip)
+    inner = _crafted_policy(tmp_path / "inner.safetensors", residual={"policy": f"ppo:{evil.with_suffix('')}", "scale": 0.5})
+    with pytest.raises(ValueError, match=r"inner\.safetensors names .*other\.zip.*an SB3 zip"):
+        make_policy(f"ppo:{inner}", env)
+    assert not marker.exists()
+
+
+def test_a_policy_file_naming_itself_is_a_cycle_not_a_recursion_error(tmp_path):
+    env = gym.make("ClarityCoverageDecay-v0")
+    me = tmp_path / "me.safetensors"
+    _crafted_policy(me, residual={"policy": f"ppo:{me}", "scale": 0.5})
+    with pytest.raises(ValueError, match=r"me\.safetensors.*cycle"):
+        make_policy(f"ppo:{me}", env)
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    _crafted_policy(a, residual={"policy": f"ppo:{b}", "scale": 0.5})
+    _crafted_policy(b, residual={"policy": f"ppo:{a}", "scale": 0.5})
+    with pytest.raises(ValueError, match="cycle"):
+        make_policy(f"ppo:{a}", env)
+
+
+def test_a_chain_of_policy_files_is_bounded(tmp_path):
+    from clarity_gym.sb3 import MAX_CHAIN
+
+    env = gym.make("ClarityCoverageDecay-v0")
+    files = [tmp_path / f"m{i}.safetensors" for i in range(MAX_CHAIN + 2)]
+    _crafted_policy(files[-1])
+    for here, nxt in zip(files[:-1], files[1:]):
+        _crafted_policy(here, residual={"policy": f"ppo:{nxt}", "scale": 0.1})
+    with pytest.raises(ValueError, match=f"longer than {MAX_CHAIN}"):
+        make_policy(f"ppo:{files[0]}", env)
+    # a chain within the bound loads, and acts as base + scale * correction
+    policy = make_policy(f"ppo:{files[-3]}", env)
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.contains(policy.predict(obs)[0])
+
+
+@pytest.mark.parametrize("env_id", ["os:Evil-v0", "CartPole-v1", "gymnasium.envs.classic_control:CartPole-v1", 7, "x" * 500])
+def test_a_header_env_id_names_only_this_packages_ids(tmp_path, env_id):
+    f = _crafted_policy(tmp_path / "m.safetensors", env_id=env_id)
+    with pytest.raises(ValueError, match=r"m\.safetensors: env_id .* not a registered clarity_gym id"):
+        load_policy(f)
+
+
+@pytest.mark.parametrize("cls", ["torch.nn.Linear", "torch.nn.Module", "torch.nn.__class__", "os.system",
+                                 "stable_baselines3.common.torch_layers.BaseFeaturesExtractor.__subclasses__"])
+def test_a_header_names_only_activations_and_sb3_extractors(tmp_path, cls):
+    from safetensors import safe_open
+
+    with safe_open(str(COMMITTED), framework="pt") as f:
+        kwargs = json.loads(f.metadata()["clarity_gym.sb3_policy"])["policy_kwargs"]
+    f = _crafted_policy(tmp_path / "m.safetensors", policy_kwargs={**kwargs, "activation_fn": {"__class__": cls}})
+    with pytest.raises(ValueError, match="m\\.safetensors|names"):
+        load_policy(f)
+
+
+@pytest.mark.parametrize("net_arch", [{"pi": [10**6, 10**6], "vf": [64]}, {"pi": [64, 64], "vf": [60000] * 20},
+                                      [2**40], [True, 3], "big"])
+def test_a_huge_net_arch_is_refused_before_anything_is_built(tmp_path, net_arch):
+    from safetensors import safe_open
+
+    with safe_open(str(COMMITTED), framework="pt") as f:
+        kwargs = json.loads(f.metadata()["clarity_gym.sb3_policy"])["policy_kwargs"]
+    f = _crafted_policy(tmp_path / "m.safetensors", policy_kwargs={**kwargs, "net_arch": net_arch})
+    with pytest.raises(ValueError, match=r"m\.safetensors.*(net_arch|outside|parameters)"):
+        load_policy(f)
+
+
+@pytest.mark.parametrize("space", [{"type": "Box", "shape": [10**7, 10**7], "dtype": "<f4", "low": -1.0, "high": 1.0},
+                                   {"type": "Box", "shape": [2], "dtype": "|O", "low": -1.0, "high": 1.0},
+                                   {"type": "Nope"}, "Box"])
+def test_a_header_space_is_checked_before_it_is_built(tmp_path, space):
+    f = _crafted_policy(tmp_path / "m.safetensors", action_space=space)
+    with pytest.raises(ValueError, match=r"m\.safetensors"):
+        load_policy(f)
