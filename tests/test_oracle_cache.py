@@ -84,3 +84,63 @@ def test_a_foreign_or_broken_entry_is_a_warning_and_a_re_solve(tmp_path, clean, 
     _same(vf, clean)
     if junk != "directory":  # the re-solve replaced the entry: the next call loads it
         assert solve(problem(), GRID, 1.0, FAST, cache_dir=tmp_path).info["cached"]
+
+
+def _store_tampered(root, **changes):
+    """A cache entry for the test problem whose payload has ``changes`` (tensors packed as the cache does)."""
+    params = solve_params(problem(), GRID, 1.0, FAST)
+    good = solve(problem(), GRID, 1.0, FAST, cache=False).to_payload()
+    oracle_cache.store(params, {**good, **changes}, root)
+
+
+@pytest.mark.parametrize("tamper", ["nan_values", "values_above_one", "times_decreasing", "times_nan",
+                                    "times_short", "horizon_nan", "dt_negative", "control_out_of_range"])
+def test_a_tampered_entry_with_matching_parameters_is_not_served(tmp_path, clean, tamper):
+    good = solve(problem(), GRID, 1.0, FAST, cache=False).to_payload()
+    v, t, b = good["values"].to(torch.int32).float() / 65535.0, good["times_to_go"], good["best_controls"]
+    changes = {
+        "nan_values": {"values": v.masked_fill(torch.zeros_like(v, dtype=torch.bool).index_fill_(0, torch.tensor([1]), True), float("nan"))},
+        "values_above_one": {"values": v + 0.5},
+        "times_decreasing": {"times_to_go": t.flip(0)},
+        "times_nan": {"times_to_go": t.clone().index_fill_(0, torch.tensor([1]), float("nan"))},
+        "times_short": {"times_to_go": t[:-1]},
+        "horizon_nan": {"horizon": float("nan")},
+        "dt_negative": {"dt": -0.25},
+        "control_out_of_range": {"best_controls": b.clone().fill_(250)},
+    }[tamper]
+    _store_tampered(tmp_path, **changes)
+    with pytest.warns(RuntimeWarning, match="oracle cache"):
+        vf = solve(problem(), GRID, 1.0, FAST, cache_dir=tmp_path)
+    assert vf.info["cached"] is False and torch.isfinite(vf.values.float()).all()
+    _same(vf, clean)
+
+
+@pytest.mark.parametrize("shape", [[10**12], [7, 7]])
+def test_a_compressed_tensor_is_checked_before_it_is_inflated(tmp_path, clean, shape):
+    import zlib
+
+    bomb = zlib.compress(b"\0" * (64 << 20), 9)  # 64 MiB of zeros in about 64 KiB
+    packed = {"zlib": torch.frombuffer(bytearray(bomb), dtype=torch.uint8), "dtype": "uint16", "shape": shape}
+    with pytest.raises(ValueError, match="limit|does not hold"):
+        oracle_cache._unpack(packed)
+    # served through the cache: a warning and a re-solve
+    path = _path(tmp_path)
+    path.parent.mkdir(parents=True)
+    params = oracle_cache._canonical(solve_params(problem(), GRID, 1.0, FAST))
+    good = {k: oracle_cache._pack(v) for k, v in solve(problem(), GRID, 1.0, FAST, cache=False).to_payload().items()}
+    torch.save({**good, "values": packed, "params": params}, path)
+    with pytest.warns(RuntimeWarning, match="corrupt"):
+        assert solve(problem(), GRID, 1.0, FAST, cache_dir=tmp_path).info["cached"] is False
+
+
+def test_cache_files_follow_the_umask(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        solve(problem(), GRID, 1.0, FAST, cache_dir=tmp_path)
+    finally:
+        os.umask(old)
+    (entry,) = (tmp_path / "oracle").glob("*.pt")
+    assert stat.S_IMODE(entry.stat().st_mode) == 0o644  # readable by whoever shares CLARITY_GYM_CACHE

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
-import tempfile
+import secrets
 import warnings
 import zlib
 from pathlib import Path
@@ -28,6 +29,13 @@ SOLVER_VERSION = 3
 #: zlib level of the stored tensors (value snapshots and argmax controls compress well: large regions
 #: where V does not depend on x, or one control wins).
 ZLIB_LEVEL = 3
+
+#: Largest tensor a cache entry may hold, in bytes, checked before it is decompressed.
+MAX_TENSOR_BYTES = 1 << 32
+#: Largest cache file read, in bytes.
+MAX_FILE_BYTES = 1 << 32
+#: The tensor types a cache entry may hold.
+_DTYPES = {"uint8", "uint16", "int16", "int32", "int64", "float32", "float64", "bool"}
 
 
 def default_cache_dir() -> Path:
@@ -69,6 +77,9 @@ def load_cached(params: dict, cache_dir=None, required=()):
     if not path.exists():
         return None
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ValueError(f"{size} bytes, more than the limit {MAX_FILE_BYTES}")
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # a directory, a truncated or foreign file: it will be re-solved (and replaced)
         warn(f"cannot read {path} ({type(e).__name__}: {e}); solving again")
@@ -100,13 +111,30 @@ def _pack(v):
 
 
 def _unpack(v):
+    """A stored tensor: its dtype and shape checked, then exactly that many bytes decompressed (a larger
+    or smaller stream is an error, so a small entry never inflates to more than its header says)."""
     if not (isinstance(v, dict) and "zlib" in v):
         return v
-    raw = bytearray(zlib.decompress(v["zlib"].numpy().tobytes()))
-    dtype = getattr(torch, v["dtype"])
+    name, shape, data = v.get("dtype"), v.get("shape"), v["zlib"]
+    if name not in _DTYPES:
+        raise ValueError(f"stored dtype {str(name)[:40]!r} is not one of {sorted(_DTYPES)}")
+    if not (isinstance(shape, list) and len(shape) <= 8 and all(isinstance(n, int) and n >= 0 for n in shape)):
+        raise ValueError(f"stored shape {str(shape)[:80]} is not a list of sizes")
+    dtype = getattr(torch, name)
+    nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
+    if nbytes > MAX_TENSOR_BYTES:
+        raise ValueError(f"stored tensor of {nbytes} bytes, more than the limit {MAX_TENSOR_BYTES}")
+    if not (isinstance(data, torch.Tensor) and data.dtype == torch.uint8 and data.ndim == 1):
+        raise ValueError("stored bytes are not a uint8 tensor")
+    inflate = zlib.decompressobj()
+    packed = data.numpy().tobytes()
+    raw = bytearray(inflate.decompress(packed, nbytes)) if nbytes else bytearray()
+    extra = inflate.decompress(inflate.unconsumed_tail if nbytes else packed, 1)  # must be the stream's end
+    if len(raw) != nbytes or extra or not inflate.eof:
+        raise ValueError(f"stored tensor does not hold the {nbytes} bytes its shape {shape} says")
     if not raw:
-        return torch.empty(v["shape"], dtype=dtype)
-    return torch.frombuffer(raw, dtype=dtype).reshape(v["shape"])
+        return torch.empty(shape, dtype=dtype)
+    return torch.frombuffer(raw, dtype=dtype).reshape(shape)
 
 
 def store(params: dict, payload: dict, cache_dir=None) -> Path | None:
@@ -117,9 +145,9 @@ def store(params: dict, payload: dict, cache_dir=None) -> Path | None:
     tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        os.close(fd)
-        torch.save(payload, tmp)
+        tmp = path.with_name(f"{path.stem}.{secrets.token_hex(8)}.tmp")
+        with open(tmp, "xb") as f:  # mode 0666 less the umask, as any file the user writes
+            torch.save(payload, f)
         os.replace(tmp, path)
     except OSError as e:
         warn(f"cannot store the solve in {path} ({type(e).__name__}: {e}); the result is returned unstored")

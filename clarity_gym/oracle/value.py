@@ -79,14 +79,31 @@ class ValueFunction:
 
     @classmethod
     def from_payload(cls, payload: dict, problem, grid: OracleGrid) -> ValueFunction:
-        values = payload["values"]
+        """The solve stored by :meth:`to_payload`, after checking it: positive finite ``horizon`` and
+        ``dt``; times to go from 0 increasing to ``horizon``, one per snapshot; values in [0, 1] on this
+        grid's nodes; control indices of ``problem``. Anything else is a ``ValueError`` saying what."""
+        values, taus, best = payload["values"], payload["times_to_go"], payload["best_controls"]
+        horizon, dt = payload["horizon"], payload["dt"]
         nodes = math.prod(grid.shape)
+        for name, v in (("horizon", horizon), ("dt", dt)):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ValueError(f"stored {name} {v!r} is not a positive finite number")
         if not isinstance(values, torch.Tensor) or values.ndim < 2 or values[0].numel() != nodes:
             raise ValueError(f"stored values of shape {tuple(getattr(values, 'shape', ()))} do not fit a grid of {nodes} nodes")
+        if not (isinstance(taus, torch.Tensor) and taus.is_floating_point() and taus.shape == (len(values),)):
+            raise ValueError(f"stored times_to_go do not give one time per snapshot ({len(values)})")
+        if not (bool(torch.isfinite(taus).all()) and float(taus[0]) == 0.0 and bool((taus[1:] > taus[:-1]).all())
+                and abs(float(taus[-1]) - horizon) <= 1e-9 * max(1.0, horizon)):
+            raise ValueError(f"stored times_to_go do not increase from 0 to the horizon {horizon}")
         if values.dtype == torch.uint16:
             values = values.to(torch.int32).float() * VALUE_QUANTUM
-        return cls(problem, grid, payload["horizon"], payload["dt"], payload["times_to_go"], values,
-                   payload["best_controls"], payload.get("info"))
+        elif not values.is_floating_point() or not bool(((values >= 0) & (values <= 1)).all()):
+            raise ValueError("stored values are not clarities in [0, 1]")
+        n_u = problem.n_controls()
+        if not (isinstance(best, torch.Tensor) and not best.is_floating_point() and best.shape == values.shape
+                and (best.numel() == 0 or (int(best.min()) >= 0 and int(best.max()) < n_u))):
+            raise ValueError(f"stored best_controls are not indices of the problem's {n_u} controls, one per value")
+        return cls(problem, grid, horizon, dt, taus, values, best, payload.get("info"))
 
     # -- snapshots --------------------------------------------------------------------------------
     def snapshot(self, t: float = 0.0) -> np.ndarray:
