@@ -122,7 +122,31 @@ def to_numpy(a) -> np.ndarray:
     return a.detach().cpu().numpy() if type(a).__module__.startswith("torch") else np.asarray(a)
 
 
-class Backend:
+def array_module(device=None):
+    """``numpy`` for ``device=None``, else ``torch`` (imported only then)."""
+    if device is None:
+        return np
+    import torch
+
+    return torch
+
+
+class OnDevice:
+    """Mixin giving ``xp``, the array namespace of the object's ``device`` attribute (``None``: numpy).
+
+    The namespace is looked up on each read, never stored: a module does not pickle, so an object that
+    holds one cannot be deep-copied, pickled or sent to a subprocess.
+    """
+
+    device = None
+
+    @property
+    def xp(self):
+        """``numpy`` or ``torch``: the namespace of :attr:`device`."""
+        return array_module(self.device)
+
+
+class Backend(OnDevice):
     """Array constructors for a model's states: numpy (``device=None``) or torch tensors on ``device``.
 
     The batched env shell builds its flags, rewards, masks and index arrays through one of these, so the
@@ -131,15 +155,6 @@ class Backend:
 
     def __init__(self, device=None):
         self.device = device
-
-    @property
-    def xp(self):
-        """``numpy`` or ``torch`` (a property, so the backend pickles)."""
-        if self.device is None:
-            return np
-        import torch
-
-        return torch
 
     @property
     def is_torch(self) -> bool:

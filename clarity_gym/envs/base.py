@@ -31,7 +31,7 @@ from gymnasium.vector.utils import batch_space
 from .._backend import Backend, to_numpy
 from ..config import from_overrides
 
-__all__ = ["BatchState", "Masked", "ModelEnv", "ModelVectorEnv", "reset_each", "row_info", "row_normals"]
+__all__ = ["BatchState", "Masked", "check_action", "ModelEnv", "ModelVectorEnv", "reset_each", "row_info", "row_normals"]
 
 
 class BatchState:
@@ -106,14 +106,29 @@ def row_info(info: dict, i: int = 0) -> dict:
     return out
 
 
-def check_real(name: str, value) -> np.ndarray:
-    """``value`` as a float64 array; a ``ValueError`` naming ``name`` for complex, non-numeric or
-    non-finite input."""
-    a = np.asarray(value)
-    if a.dtype.kind not in "biuf":
-        raise ValueError(f"{name} must be real numbers, got {a.dtype} values: {value!r}")
-    a = a.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(a)):
+def check_action(name: str, value, shape: tuple, backend: Backend | None = None, batched: bool = False):
+    """``value`` as a float64 array of ``shape`` in ``backend``'s namespace (default numpy); a
+    ``ValueError`` naming ``name`` and the value for non-numeric or complex input, another shape, NaN or
+    inf. ``batched``: the leading axis indexes envs; the error names those with non-finite entries."""
+    if type(value).__module__.startswith("torch"):
+        dtype, real = value.dtype, not value.is_complex()
+    else:
+        try:
+            value = np.asarray(value)
+        except (TypeError, ValueError):  # ragged nesting
+            raise ValueError(f"{name} must be an array of shape {tuple(shape)}, got {value!r}") from None
+        dtype, real = value.dtype, value.dtype.kind in "biuf"
+    if not real:
+        raise ValueError(f"{name} must be real numbers, got {dtype} values: {value!r}")
+    b = backend or Backend()
+    a = b.asarray(value, "float64")
+    if tuple(a.shape) != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(a.shape)}: {value!r}")
+    finite = to_numpy(b.xp.isfinite(a))
+    if not finite.all():
+        if batched:
+            bad = np.flatnonzero(~finite.reshape(len(finite), -1).all(1))
+            raise ValueError(f"{name} must be finite; envs {bad.tolist()} got {to_numpy(a)[bad].tolist()}")
         raise ValueError(f"{name} must be finite, got {value!r}")
     return a
 
@@ -126,7 +141,17 @@ def check_positive_int(name: str, value, allow_none: bool = False):
     return int(value)
 
 
-class ModelEnv(gym.Env):
+class _DropsViewer:
+    """Pickles and deep-copies without its ``_viewer`` (pygame surfaces and windows do not pickle): the
+    copy's next render makes a new one."""
+
+    def __getstate__(self):
+        d = self.__dict__.copy()
+        d["_viewer"] = None
+        return d
+
+
+class ModelEnv(_DropsViewer, gym.Env):
     """``gym.make(env_id, render_mode=None, config=None, **overrides)``.
 
     ``config`` may be a config instance or a dict; keyword overrides win. Unknown keys and invalid values
@@ -235,9 +260,7 @@ class ModelEnv(gym.Env):
                 "The task keeps running past its end until then."
             )
             self._warned_ended = True
-        a = check_real("action", action)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}: {action!r}")
+        a = check_action("action", action, self.action_space.shape)
         self._state, reward, term, trunc, metrics = self.model.step(self._state, a[None], (self.np_random,))
         self._trail.append(np.array(self.trail_points(self._state)[0], dtype=np.float64))
         limit = getattr(self.config, "trail_length", None)
@@ -269,11 +292,6 @@ class ModelEnv(gym.Env):
             self._viewer.close()
             self._viewer = None
 
-    def __getstate__(self):
-        d = self.__dict__.copy()
-        d["_viewer"] = None  # pygame surfaces and windows do not pickle; the next render makes a new one
-        return d
-
 
 class _LazyGenerators:
     """The generators of envs ``idx`` as a sequence, each made only when indexed."""
@@ -288,7 +306,7 @@ class _LazyGenerators:
         return self._make(int(self._idx[j]))
 
 
-class ModelVectorEnv(VectorEnv):
+class ModelVectorEnv(_DropsViewer, VectorEnv):
     """``num_envs`` copies of a task (its single env: :attr:`env_cls`) stepped together in one batch.
 
     For the same seeds and actions its observations, rewards, terminations, truncations and infos are
@@ -606,19 +624,7 @@ class ModelVectorEnv(VectorEnv):
         self._trail_count[restarted] = 1
 
     def _check_actions(self, actions):
-        shape = self.action_space.shape
-        if not type(actions).__module__.startswith("torch") and np.asarray(actions).dtype.kind not in "biuf":
-            raise ValueError(f"actions must be real numbers, got {np.asarray(actions).dtype} values")
-        if getattr(actions, "is_complex", lambda: False)():
-            raise ValueError(f"actions must be real numbers, got {actions.dtype} values")
-        a = self._b.asarray(actions, "float64")
-        if tuple(a.shape) != shape:
-            raise ValueError(f"actions must have shape {shape}, got {tuple(a.shape)}")
-        finite = to_numpy(self._b.xp.isfinite(a)).reshape(self.num_envs, -1).all(axis=1)
-        if not finite.all():
-            bad = np.flatnonzero(~finite)
-            raise ValueError(f"actions must be finite; envs {bad.tolist()} got {to_numpy(a)[bad].tolist()}")
-        return a
+        return check_action("actions", actions, self.action_space.shape, self._b, batched=True)
 
     def _reset_envs(self, idx: np.ndarray):
         """Fresh episodes for envs ``idx`` (sorted), each from its own generator and config."""

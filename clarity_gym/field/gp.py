@@ -32,11 +32,13 @@ indefinite.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 
 import numpy as np
 
+from .._backend import OnDevice
 from .kalman import kalman_gain, split_parameters
 from .kernels import cell_correlation, check_kernel
 
@@ -59,6 +61,15 @@ def _float_dtype(dtype, torch_mode: bool):
     return np.dtype(name)
 
 
+@functools.lru_cache(maxsize=None)
+def _blas(name: str, dtype):
+    """SciPy's BLAS routine ``name`` for ``dtype`` (looked up once; a Fortran routine does not pickle, so
+    the filter never holds one)."""
+    from scipy.linalg import blas
+
+    return blas.get_blas_funcs(name, dtype=dtype)
+
+
 def _host_float(v, name: str) -> float:
     """A Python or numpy scalar (or 0-d array / tensor) as a float; ``ValueError`` naming it otherwise."""
     try:
@@ -67,7 +78,7 @@ def _host_float(v, name: str) -> float:
         raise ValueError(f"{name} must be a number, got {v!r}") from None
 
 
-class CorrelatedFilter:
+class CorrelatedFilter(OnDevice):
     """Kalman filter of the joint Gaussian of the cell values of ``grid`` under a Matérn correlation
     ``K`` (see the module): numpy arrays when ``device`` is ``None``, else torch tensors on ``device``;
     ``dtype`` float64 (default) or float32.
@@ -89,17 +100,11 @@ class CorrelatedFilter:
         if self.torch:
             import torch
 
-            self._xp = torch
             self.device = torch.empty(0, device=device).device  # "cuda" -> "cuda:0"
         else:
-            self._xp = np
             self.device = None
         self.K = None if self.diagonal else self._asarray(cell_correlation(grid, ell, nu))
         self._q_cache = None  # (Q map, dt, 2 D0^1/2 K D0^1/2) of the last per-cell Q map
-        if not self.torch:
-            from scipy.linalg import blas
-
-            self._gemm, self._axpy = blas.get_blas_funcs(("gemm", "axpy"), dtype=self.dtype)
 
     # ------------------------------------------------------------------ helpers
     def _asarray(self, x, dtype=None):
@@ -115,7 +120,7 @@ class CorrelatedFilter:
     def _index(self, idx, B: int):
         """``idx`` as an int64 ``(B, k)`` array of this backend; ``ValueError`` for a non-integer or
         misshapen index or one outside ``[0, n)``."""
-        xp = self._xp
+        xp = self.xp
         if self.torch:
             import torch
 
@@ -205,7 +210,7 @@ class CorrelatedFilter:
         if not np.all((q > 0) & (q <= 1)):
             raise ValueError(f"q0 must lie in (0, 1], got {q0!r}")
         P0 = np.broadcast_to(1.0 / q - 1.0, (B,))
-        xp = self._xp
+        xp = self.xp
         if self.torch:
             mu = xp.zeros((B, self.n), dtype=self.dtype, device=self.device)
         else:
@@ -231,7 +236,7 @@ class CorrelatedFilter:
         distinct within a row. ``ValueError`` names an argument of the wrong shape, type or range.
         """
         B = self._check_state(mu, S)
-        xp = self._xp
+        xp = self.xp
         idx = self._index(idx, B)
         k = idx.shape[1]
         gamma = self._rates("gamma_cells", gamma_cells, B, k)
@@ -280,7 +285,7 @@ class CorrelatedFilter:
         """``(a, g) = split_parameters(gamma, Q, dt)`` at the measured entries, evaluated in float64 and
         rounded to the filter's dtype, with ``(0, inf)`` for ``gamma = inf`` (an exact measurement);
         ``(Q dt / 2, 0)`` at the padding."""
-        xp = self._xp
+        xp = self.xp
         if self.torch:
             import torch
 
@@ -302,7 +307,7 @@ class CorrelatedFilter:
     def _step_diagonal(self, mu, S, a0, a0_I, a, g, idx, z, mu_I, measured):
         """Independent cells: ``P <- ((P + a)^-1 + g)^-1 + a`` at ``idx``, ``P + 2 a0`` elsewhere, and
         ``mu <- mu + K_gain (z - mu)`` with ``K_gain = kalman_gain(P + a, g)``."""
-        xp = self._xp
+        xp = self.xp
         P_I = xp.gather(S, 1, idx) if self.torch else np.take_along_axis(S, idx, 1)
         Pm = P_I + a
         with np.errstate(invalid="ignore", over="ignore"):
@@ -328,7 +333,7 @@ class CorrelatedFilter:
     def _step_dense(self, mu, S, Q, dt, a0, a0_I, a, g, idx, z, mu_I, measured, rows):
         """The correlated step (see the module): ``S <- S + 2 P0 + 2 (F + F^T) - G^T G``,
         ``mu <- mu + G^T L^-1 D_w (z - mu_I)``."""
-        xp = self._xp
+        xp = self.xp
         B, k = idx.shape
         n = self.n
         s_I = xp.sqrt(a)
@@ -395,7 +400,7 @@ class CorrelatedFilter:
             mu[b] += Gt[:, n] @ Gt[:, :n]
             G = Gt[:, :n].T  # (n, k'), Fortran order
             Sf = Sb.T  # Fortran-ordered view of the symmetric S
-            out = self._gemm(-1.0, G, G, beta=1.0, c=Sf, trans_b=1, overwrite_c=1)
+            out = _blas("gemm", self.dtype)(-1.0, G, G, beta=1.0, c=Sf, trans_b=1, overwrite_c=1)
             if not np.shares_memory(out, Sf):
                 Sb[...] = out.T
         return mu, S
@@ -414,7 +419,7 @@ class CorrelatedFilter:
             and bool((cache[0] == Q).all())
         )
         if not same:
-            s0 = self._xp.sqrt(Q * dt / 2.0)  # (1 | B, n)
+            s0 = self.xp.sqrt(Q * dt / 2.0)  # (1 | B, n)
             N = 2.0 * (s0[:, :, None] * self.K[None] * s0[:, None, :])
             cache = self._q_cache = (Q.clone() if self.torch else Q.copy(), dt, N)
         return cache[2]
@@ -433,7 +438,7 @@ class CorrelatedFilter:
                     Sf.add_(Kf, alpha=noise)
                 return
             Sb = S[b].reshape(-1)
-            out = self._axpy(self.K.reshape(-1), Sb, a=noise)
+            out = _blas("axpy", self.dtype)(self.K.reshape(-1), Sb, a=noise)
             if not np.shares_memory(out, Sb):
                 S[b] = out.reshape(self.n, self.n)
         elif self.torch:
@@ -456,7 +461,7 @@ class CorrelatedFilter:
         if not self.diagonal:
             return S.clone() if self.torch else S.copy()
         if self.torch:
-            return self._xp.diag_embed(S)
+            return self.xp.diag_embed(S)
         out = np.zeros((S.shape[0], self.n, self.n), dtype=S.dtype)
         out[:, np.arange(self.n), np.arange(self.n)] = S
         return out

@@ -9,6 +9,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from gymnasium import spaces
 
+from ..._backend import OnDevice
 from ...config import split_seed
 from ...grid import update_clarity_map
 from ..base import BatchState
@@ -42,7 +43,7 @@ class CoverageState(BatchState):
     streams: np.ndarray | None = None  #: each env's noise stream for the truth (``field.noise``), with a ``field``
 
 
-class CoverageModel:
+class CoverageModel(OnDevice):
     """Pure functions of the coverage task for a config; every array has a leading batch axis ``B``.
 
     ``device=None`` (default): numpy arrays. ``device="cpu"``, ``"cuda"``, ... (or a ``torch.device``):
@@ -79,15 +80,6 @@ class CoverageModel:
             self._u_high_t = t(self.dynamics.u_high, f64)
             self._pos_low_t, self._pos_high_t = t(self._pos_low, f64), t(self._pos_high, f64)
             self._obs_low_t, self._obs_high_t = t(self._obs_low, f32), t(self._obs_high, f32)
-
-    @property
-    def xp(self):
-        """The array namespace of this model's states: ``numpy`` or ``torch``."""
-        if self.device is None:
-            return np
-        import torch
-
-        return torch
 
     def _state_bounds(self):
         lo, hi = self.grid.low, self.grid.high

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..base import ModelEnv, ModelVectorEnv
+from ..base import ModelEnv, ModelVectorEnv, check_action
 from ..coverage.env import ClarityCoverageEnv
 from .config import RESET_KEYS, SPACE_KEYS, TeamConfig
 from .model import TeamModel, robot_names
@@ -204,9 +204,7 @@ class ClarityCoverageTeamRobotsVectorEnv(VectorEnv):
         return self._rows(obs), self._row_infos(infos)
 
     def step(self, actions):
-        a = np.asarray(actions)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"actions must have shape {self.action_space.shape}, got {a.shape}")
+        a = check_action("actions", actions, self.action_space.shape, batched=True)
         obs, reward, term, trunc, infos = self.teams.step(a.reshape(-1, self.n_robots, *a.shape[1:]))
         N = self.n_robots
         rows = self._row_infos(infos)

@@ -42,6 +42,7 @@ from types import SimpleNamespace
 import numpy as np
 from gymnasium import spaces
 
+from ..._backend import OnDevice
 from ...clarity import clarity_decay
 from ...config import split_seed
 from ...grid import fuse_clarity_map, sensor_windows
@@ -81,7 +82,7 @@ class TeamState(BatchState):
     streams: np.ndarray | None = None  #: each team's noise stream for the truth, with a ``field``
 
 
-class TeamModel:
+class TeamModel(OnDevice):
     """Pure functions of the team task for a :class:`TeamConfig`; numpy, leading batch axis ``B`` (teams).
 
     Each robot is driven by its own coverage model (:meth:`TeamConfig.robot_config`): its dynamics, the
@@ -97,7 +98,6 @@ class TeamModel:
             raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
         self.config = config
         self.device, self.dtype = None, dt
-        self.xp = np
         self.n_robots = N = config.n_robots
         self.groups = []
         for cfg, robots in config.robot_groups():

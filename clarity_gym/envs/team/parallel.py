@@ -19,6 +19,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from ..base import check_action
 from ..coverage.observations import OBS_KEYS
 from .model import robot_names
 
@@ -33,8 +34,9 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
       map it holds and the others' offsets; ``"dict"``: its state, the others' states, its map, the
       target); see :class:`~clarity_gym.envs.team.env.ClarityCoverageTeamEnv`.
     - ``action_space(agent)``: ``Box(-1, 1, (2,))``, the robot's velocity over its ``max_speed``.
-    - ``step(actions)``: one action per live agent (a missing or unknown agent, or an action of another
-      shape, raises ``ValueError`` naming it). Every agent gets the team's reward (the decrease of the
+    - ``step(actions)``: one action per live agent (a missing or unknown agent, or an action the
+      Gymnasium envs refuse: of another shape, complex, non-numeric, NaN or inf, raises ``ValueError``
+      naming it). Every agent gets the team's reward (the decrease of the
       mean deficit), termination and truncation; all agents leave together when the episode ends.
     - infos: the team's metrics (``mean_deficit``, ``fraction_at_target``, ``collisions``, ...) and the
       agent's own ``sensing_gain`` (the deficit its sensing removed this step).
@@ -102,10 +104,7 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
         shape = self._act_spaces[self.agents[0]].shape
         joint = np.zeros((len(self.possible_agents), *shape))
         for i, a in enumerate(self.possible_agents):
-            act = np.asarray(actions[a])
-            if act.shape != shape:
-                raise ValueError(f"action of {a} must have shape {shape}, got {act.shape}")
-            joint[i] = act
+            joint[i] = check_action(f"action of {a}", actions[a], shape)
         _, reward, term, trunc, info = self.env.step(joint)
         obs, infos = self._observations(), self._infos(info)
         agents = self.agents
