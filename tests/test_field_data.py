@@ -214,3 +214,72 @@ def test_data_time_scale_is_linear_between_frames():
     truth = DataTruth(data, GRID, dt=0.25, horizon=0.5, data_dt=2.0, normalise=False, splits=(1, 0, 0))
     np.testing.assert_allclose(truth.at(np.array([0.0, 0.5, 2.0, 3.0, 4.0]))[:, 0, 0], [0.0, 0.25, 1.0, 0.5, 0.0])
     assert math.isclose(truth.duration, 4.0)
+
+
+def _npz_with_header(path: Path, shape, payload: bytes = b"\0" * 64) -> Path:
+    """An ``.npz`` whose one array's ``.npy`` header claims ``shape`` but stores ``payload``."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": tuple(shape)})
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("data.npy", buf.getvalue() + payload)
+    return path
+
+
+def _broken_files(tmp_path: Path) -> dict:
+    good = tmp_path / "good.npz"
+    np.savez(good, data=np.ones((3, 4, 4)))
+    files = {"empty": b"", "random": bytes(range(256)) * 4, "truncated": good.read_bytes()[:200],
+             "text": b"time,x,y\n0,1,2\n", "npy": None, "pickled": None}
+    out = {}
+    for name, content in files.items():
+        path = tmp_path / f"{name}.npz"
+        if name == "npy":  # a bare .npy under an .npz name
+            with path.open("wb") as f:
+                np.save(f, np.ones((3, 4, 4)))
+        elif name == "pickled":  # a pickle under an .npz name (numpy would suggest allow_pickle)
+            import pickle
+
+            path.write_bytes(pickle.dumps({"data": 1}))
+        else:
+            path.write_bytes(content)
+        out[name] = path
+    link = tmp_path / "link.npz"
+    (tmp_path / "notes.txt").write_text("not data\n")
+    link.symlink_to(tmp_path / "notes.txt")
+    out["symlink_to_text"] = link
+    out["huge_by_header"] = _npz_with_header(tmp_path / "huge.npz", (10**6, 10**6, 10**3))
+    out["short_by_header"] = _npz_with_header(tmp_path / "short.npz", (10, 10, 10))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["empty", "random", "truncated", "text", "npy", "pickled", "symlink_to_text",
+                                  "huge_by_header", "short_by_header"])
+def test_a_broken_data_file_is_named_and_nothing_suggests_pickle(tmp_path, kind):
+    path = _broken_files(tmp_path)[kind]
+    with pytest.raises(ValueError) as err:
+        load_field_data(path)
+    text = str(err.value)
+    assert str(path) in text and "allow_pickle" not in text and "\n" not in text
+    if kind == "huge_by_header":
+        assert "limit" in text
+    # the env front door gives the same one-line message
+    import gymnasium as gym
+
+    with pytest.raises(ValueError, match=str(path).replace(".", r"\.")):
+        gym.make("ClarityCoverageDecay-v0", field="data", field_kwargs={"data": str(path)})
+
+
+def test_a_header_is_read_before_the_array_is_allocated(tmp_path, monkeypatch):
+    """The huge-by-header file is refused from its header: numpy's loader is never reached."""
+    import clarity_gym.field.data as data
+
+    def never(*a, **k):
+        raise AssertionError("np.load was called")
+
+    path = _npz_with_header(tmp_path / "huge.npz", (10**6, 10**6, 10**3))
+    monkeypatch.setattr(data.np, "load", never)
+    with pytest.raises(ValueError, match="more than the limit"):
+        load_field_data(path)

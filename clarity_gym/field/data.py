@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 import os
+import zipfile
+import zlib
 from importlib import resources
 from pathlib import Path
 
@@ -17,9 +19,11 @@ import numpy as np
 from ..grid import Grid
 from .kernels import check_positive
 
-__all__ = ["load_field_data", "DataTruth", "ocean_temperature_path"]
+__all__ = ["MAX_DATA_BYTES", "load_field_data", "DataTruth", "ocean_temperature_path"]
 
 _NETCDF = (".nc", ".nc4")
+#: Largest array a data file may hold, in bytes, checked from its header before it is loaded.
+MAX_DATA_BYTES = 1 << 31
 _META = ("dt", "units")
 _SPLITS = ("train", "val", "test")  # the names of clarity_gym.config.SPLITS, in record order
 
@@ -53,7 +57,66 @@ def _scalar(value, name: str, where: str):
     return v.item()
 
 
+def _npz_headers(path: Path) -> dict:
+    """``{name: (shape, dtype)}`` of an ``.npz`` file's arrays, read from their ``.npy`` headers without
+    loading them; ``ValueError`` naming the file when it is no zip of ``.npy`` arrays, an array holds
+    objects, or an array claims more bytes than its member stores or than :data:`MAX_DATA_BYTES`."""
+    with path.open("rb") as f:
+        magic = f.read(4)
+    if not magic:
+        raise ValueError(f"{path} is empty, not an .npz file")
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+        raise ValueError(f"{path} is not an .npz file (no zip header; an .npz is written by numpy.savez)")
+    out = {}
+    try:
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with z.open(info) as member:
+                    version = np.lib.format.read_magic(member)
+                    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                    shape, _, dtype = read(member)
+                name = info.filename[:-4]
+                if dtype.hasobject:
+                    raise ValueError(f"{path}: array {name!r} holds object arrays, which are not loaded (they may run code)")
+                nbytes = math.prod(shape) * dtype.itemsize
+                if nbytes > MAX_DATA_BYTES:
+                    raise ValueError(f"{path}: array {name!r} of shape {shape} needs {nbytes} bytes, more than the "
+                                     f"limit {MAX_DATA_BYTES}")
+                if nbytes > info.file_size:
+                    raise ValueError(f"{path}: array {name!r} claims shape {shape} ({nbytes} bytes) but stores "
+                                     f"{info.file_size} bytes: the file is truncated or corrupt")
+                out[name] = (shape, dtype)
+    except (zipfile.BadZipFile, EOFError, OSError, zlib.error, ValueError, SyntaxError) as e:
+        if isinstance(e, ValueError) and str(path) in str(e):
+            raise
+        raise ValueError(f"{path} is not a readable .npz file ({type(e).__name__}: {_no_hint(e)})") from None
+    return out
+
+
+def _no_hint(e: Exception) -> str:
+    """An error's text without numpy's advice to load pickled data."""
+    text = str(e).split("\n")[0]
+    return "it holds pickled data, which is never loaded" if "pickle" in text.lower() else text[:200]
+
+
 def _load_npz(path: Path, key):
+    headers = _npz_headers(path)
+    try:
+        data, name, meta = _read_npz(path, key)
+    except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as e:
+        raise ValueError(f"{path} is not a readable .npz file ({type(e).__name__}: {_no_hint(e)})") from None
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{path} is not a readable .npz file ({_no_hint(e)})") from None
+    if name not in headers:
+        raise ValueError(f"{path}: array {name!r} is not a stored .npy array")
+    return data, name, meta
+
+
+def _read_npz(path: Path, key):
     with np.load(path, allow_pickle=False) as f:
         names = list(f.files)
         if key is not None:
@@ -92,7 +155,11 @@ def _load_netcdf(path: Path, key):
     except ImportError:
         raise ImportError(
             f'reading NetCDF ({path.name}) needs xarray and netCDF4: pip install "clarity-gym[netcdf]"') from None
-    with xr.open_dataset(path) as ds:
+    try:
+        ds = xr.open_dataset(path)
+    except (OSError, ValueError, RuntimeError) as e:
+        raise ValueError(f"{path} is not a readable NetCDF file ({type(e).__name__}: {_no_hint(e)})") from None
+    with ds:
         names = [str(k) for k in ds.data_vars]
         if key is not None:
             if key not in names:
@@ -103,6 +170,10 @@ def _load_netcdf(path: Path, key):
         else:
             raise ValueError(f"{path}: holds variables {names}; say which with key=")
         var = ds[name]
+        nbytes = int(var.size) * int(var.dtype.itemsize)
+        if nbytes > MAX_DATA_BYTES:
+            raise ValueError(f"{path}: variable {name!r} of shape {var.shape} needs {nbytes} bytes, more than the "
+                             f"limit {MAX_DATA_BYTES}")
         dims = tuple(str(d) for d in var.dims)
         if len(dims) == 3 and set(dims) == {"time", "x", "y"}:
             var = var.transpose("time", "x", "y")
