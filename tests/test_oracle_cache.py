@@ -144,3 +144,13 @@ def test_cache_files_follow_the_umask(tmp_path):
         os.umask(old)
     (entry,) = (tmp_path / "oracle").glob("*.pt")
     assert stat.S_IMODE(entry.stat().st_mode) == 0o644  # readable by whoever shares CLARITY_GYM_CACHE
+
+
+def test_the_suite_solves_into_a_temporary_cache_not_the_users():
+    import os
+    import tempfile
+    from pathlib import Path
+
+    folder = oracle_cache.default_cache_dir().resolve()
+    assert Path(tempfile.gettempdir()).resolve() in folder.parents
+    assert Path(os.path.expanduser("~")).resolve() / ".cache" not in folder.parents
