@@ -4,10 +4,12 @@ whole under Ctrl-C or SIGTERM (:func:`held_signals`), and the exit status of a s
 from __future__ import annotations
 
 import contextlib
+import functools
 import signal
+import sys
 import threading
 
-__all__ = ["EXIT_STATUS", "held_signals", "sigterm_as_ctrl_c", "stop_message"]
+__all__ = ["EXIT_STATUS", "held_signals", "sigterm_as_ctrl_c", "stop_message", "stops_cleanly"]
 
 #: Exit status of a command stopped by a signal: 128 + the signal number.
 EXIT_STATUS = {"SIGINT": 130, "SIGTERM": 143}
@@ -76,3 +78,20 @@ def held_signals():
 def stop_message(stopped_by: str | None) -> str:
     """``"terminated (SIGTERM)"`` or ``"interrupted"``: how a stopped command says it stopped."""
     return "terminated (SIGTERM)" if stopped_by == "SIGTERM" else "interrupted"
+
+
+def stops_cleanly(run):
+    """A command's ``run(args)`` that Ctrl-C and SIGTERM stop with one line on stderr and the status of
+    :data:`EXIT_STATUS` (for commands that write their files only at the end, so a stop loses nothing
+    written)."""
+
+    @functools.wraps(run)
+    def wrapper(args) -> int:
+        with sigterm_as_ctrl_c() as state:
+            try:
+                return run(args)
+            except KeyboardInterrupt:
+                print(stop_message(state["got"]), file=sys.stderr)
+                return EXIT_STATUS[state["got"] or "SIGINT"]
+
+    return wrapper

@@ -152,3 +152,24 @@ def test_held_signals_delivers_a_signal_after_the_write():
             signal.raise_signal(signal.SIGTERM)
             done.append("written")
     assert done == ["written"] and term["got"] == "SIGTERM"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_stopped_hjb_solve_exits_in_one_line_and_leaves_no_partial_file(tmp_path, sig):
+    """``perceive`` stops during its solve: the status and line of the signal, no traceback, nothing cached."""
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg"}
+    argv = ["perceive", "--grid", "161x161", "--q-points", "51", "--cache-dir", str(tmp_path / "cache"),
+            "--out", str(tmp_path / "out")]
+    proc = subprocess.Popen([sys.executable, "-c", RUN, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, cwd=ROOT)
+    try:
+        time.sleep(6)  # imports, the env and the solve's set-up; the solve itself takes far longer
+        assert proc.poll() is None, proc.communicate()
+        os.kill(proc.pid, sig)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == STATUS[sig], stderr
+    assert stderr.strip().splitlines()[-1] == SAYS[sig] and "Traceback" not in stderr
+    assert not list((tmp_path / "cache").rglob("*.pt")) and not list((tmp_path / "cache").rglob("*.tmp"))

@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from .._signals import stops_cleanly
+
 
 def add_parser(sub):
     p = sub.add_parser("demo", help="headless demo rollout: print metrics, write a PNG frame")
@@ -61,6 +63,7 @@ class Sweep:
         return np.broadcast_to(lawnmower_action(observation, k * self.dt), self.action_space.shape), k + 1
 
 
+@stops_cleanly
 def run(args) -> int:
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     import gymnasium as gym

@@ -8,6 +8,8 @@ import os
 import time
 from pathlib import Path
 
+from .._signals import stops_cleanly
+
 VEHICLES = {"single_integrator": "ClarityPerceive-v0", "dubins": "ClarityPerceiveDubins-v0"}
 
 
@@ -50,6 +52,7 @@ def rollout(env, policy, seed: int = 0) -> dict:
     return {"t": ep.info["t"], "x": ep.states, "q": ep.info["q"], "info": ep.final_info}
 
 
+@stops_cleanly
 def run(args) -> int:
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     import gymnasium as gym
