@@ -41,64 +41,57 @@ _FIELD_BENCHMARK = dict(
     horizon=20.0, terminate_at_target=False, split="train", obs_keys=("estimate", "decay"),
 )
 
+#: The env classes behind each family of ids: ``(entry_point, vector_entry_point)``.
+_ENTRY_POINTS = {
+    "coverage": ("clarity_gym.envs.coverage.env:ClarityCoverageEnv",
+                 "clarity_gym.envs.coverage.env:ClarityCoverageVectorEnv"),
+    "team": ("clarity_gym.envs.team.env:ClarityCoverageTeamEnv", "clarity_gym.envs.team.env:make_team_vector_env"),
+    "landing": ("clarity_gym.envs.landing.env:ClarityLandingEnv",
+                "clarity_gym.envs.landing.env:ClarityLandingVectorEnv"),
+    "perceive": ("clarity_gym.envs.perceive.env:ClarityPerceiveEnv",
+                 "clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv"),
+}
+
+
+def _spec(family: str, **kwargs) -> dict:
+    """The keyword arguments of ``gymnasium.register`` for one id of ``family`` with env ``kwargs``."""
+    entry_point, vector_entry_point = _ENTRY_POINTS[family]
+    spec = dict(entry_point=entry_point, vector_entry_point=vector_entry_point)
+    if kwargs:
+        spec["kwargs"] = kwargs
+    return spec
+
+
 #: Every env id this package registers, with the keyword arguments of ``gymnasium.register``.
 ENV_SPECS = {
-    "ClarityCoverage-v0": dict(
-        entry_point="clarity_gym.envs.coverage.env:ClarityCoverageEnv",
-        vector_entry_point="clarity_gym.envs.coverage.env:ClarityCoverageVectorEnv",
-    ),
-    "ClarityCoverageDecay-v0": dict(
-        entry_point="clarity_gym.envs.coverage.env:ClarityCoverageEnv",
-        vector_entry_point="clarity_gym.envs.coverage.env:ClarityCoverageVectorEnv",
-        kwargs=dict(_DECAY_BENCHMARK),
-    ),
-    "ClarityFieldDecay-v0": dict(
-        entry_point="clarity_gym.envs.coverage.env:ClarityCoverageEnv",
-        vector_entry_point="clarity_gym.envs.coverage.env:ClarityCoverageVectorEnv",
-        kwargs=dict(_FIELD_BENCHMARK),
-    ),
+    "ClarityCoverage-v0": _spec("coverage"),
+    "ClarityCoverageDecay-v0": _spec("coverage", **_DECAY_BENCHMARK),
+    "ClarityFieldDecay-v0": _spec("coverage", **_FIELD_BENCHMARK),
     # Robot teams on one clarity map (docs/teams.md): the Fig. 2 map with 4 robots spread along y = 0.2, and
     # the decaying benchmark above with 4 robots at random starts.
-    "ClarityCoverageTeam-v0": dict(
-        entry_point="clarity_gym.envs.team.env:ClarityCoverageTeamEnv",
-        vector_entry_point="clarity_gym.envs.team.env:make_team_vector_env",
-    ),
-    "ClarityCoverageTeamDecay-v0": dict(
-        entry_point="clarity_gym.envs.team.env:ClarityCoverageTeamEnv",
-        vector_entry_point="clarity_gym.envs.team.env:make_team_vector_env",
-        kwargs=dict(_DECAY_BENCHMARK),
-    ),
-    "ClarityLanding-v0": dict(
-        entry_point="clarity_gym.envs.landing.env:ClarityLandingEnv",
-        vector_entry_point="clarity_gym.envs.landing.env:ClarityLandingVectorEnv",
-    ),
-    "ClarityPerceive-v0": dict(
-        entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveEnv",
-        vector_entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv",
-    ),
-    "ClarityPerceiveDubins-v0": dict(
-        entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveEnv",
-        vector_entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv",
-        kwargs={"dynamics": "dubins"},
-    ),
+    "ClarityCoverageTeam-v0": _spec("team"),
+    "ClarityCoverageTeamDecay-v0": _spec("team", **_DECAY_BENCHMARK),
+    "ClarityLanding-v0": _spec("landing"),
+    "ClarityPerceive-v0": _spec("perceive"),
+    "ClarityPerceiveDubins-v0": _spec("perceive", dynamics="dubins"),
     # Random-start variants (docs/certificates.md): start, heading and q0 drawn over the domain on the
     # training split of episode seeds; evaluate with split="test" (clarity_gym.wrappers.OracleGap: gap to V*).
-    "ClarityPerceiveRandom-v0": dict(
-        entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveEnv",
-        vector_entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv",
-        kwargs={"start": "random", "q0": "random", "split": "train"},
-    ),
-    "ClarityPerceiveDubinsRandom-v0": dict(
-        entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveEnv",
-        vector_entry_point="clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv",
-        kwargs={"dynamics": "dubins", "start": "random", "heading": "random", "q0": "random", "split": "train"},
+    "ClarityPerceiveRandom-v0": _spec("perceive", start="random", q0="random", split="train"),
+    "ClarityPerceiveDubinsRandom-v0": _spec(
+        "perceive", dynamics="dubins", start="random", heading="random", q0="random", split="train"
     ),
 }
 ENV_IDS = tuple(ENV_SPECS)
 
-for _id, _kwargs in ENV_SPECS.items():
-    if _id not in registry:
-        register(id=_id, **_kwargs)
+
+def _register_all() -> None:
+    """Register every id of ``ENV_SPECS`` not yet in gymnasium's registry."""
+    for env_id, spec in ENV_SPECS.items():
+        if env_id not in registry:
+            register(id=env_id, **spec)
+
+
+_register_all()
 
 __all__ = [
     "ENV_IDS",
