@@ -1,6 +1,6 @@
 """Model files load no code: the project's policy files hold weights and plain data only; a pickled SB3
 zip (which runs any code inside it when loaded) is refused unless trusted; every model load goes through
-the one loader (clarity_gym.sb3)."""
+the one loader (clarity_gym.policy_file)."""
 
 from __future__ import annotations
 
@@ -139,7 +139,7 @@ def test_every_model_load_goes_through_the_safe_loader():
                     if who in _SAFE_LOADS or (who == "torch" and "weights_only=True" in line):
                         continue
                     found.append((str(path.relative_to(ROOT)), who))
-    assert found == [("clarity_gym/sb3.py", "_algo_class(algo)")], found
+    assert found == [("clarity_gym/policy_file.py", "_algo_class(algo)")], found
 
 
 # -------------------------------------------------------------- what a policy file's header may name
