@@ -14,6 +14,9 @@ from typing import Any, Callable
 import numpy as np
 from gymnasium import spaces
 
+from clarity_gym.batching import batch_obs, is_batched, unbatch_obs
+from clarity_gym.residual import residual_action
+
 __all__ = [
     "Policy",
     "POLICIES",
@@ -25,35 +28,6 @@ __all__ = [
     "unbatch_obs",
     "residual_action",
 ]
-
-
-def residual_action(base, delta, scale: float, action_space: spaces.Box) -> np.ndarray:
-    """A residual policy's action (Johannink et al. 2019): the base policy's action plus ``scale`` times
-    the learned correction, clipped to the action space, ``clip(base + scale * delta, low, high)``."""
-    a = np.asarray(base, np.float64) + scale * np.asarray(delta, np.float64)
-    return np.clip(a, action_space.low, action_space.high).astype(action_space.dtype)
-
-
-def is_batched(observation, observation_space: spaces.Space) -> bool:
-    """True if ``observation`` has a leading batch axis relative to ``observation_space``."""
-    if isinstance(observation_space, spaces.Dict):
-        key = next(iter(observation_space.spaces))
-        return is_batched(observation[key], observation_space[key])
-    return np.ndim(observation) == len(observation_space.shape) + 1
-
-
-def batch_obs(observation, observation_space: spaces.Space):
-    """Add a leading batch axis of 1 (dicts of arrays too)."""
-    if isinstance(observation_space, spaces.Dict):
-        return {k: np.asarray(v)[None] for k, v in observation.items()}
-    return np.asarray(observation)[None]
-
-
-def unbatch_obs(observation, i: int = 0):
-    """Row ``i`` of a batched observation (dicts of arrays too)."""
-    if isinstance(observation, dict):
-        return {k: v[i] for k, v in observation.items()}
-    return observation[i]
 
 
 class Policy:

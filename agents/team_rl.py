@@ -10,7 +10,7 @@ the model was trained on (every config field equal except ``obs_type``, ``ego_po
 else ``ValueError`` naming the differing fields; the ``dict`` observation must carry the maps of the model's
 ``obs_keys`` (``decay``, ``estimate``), from which the robots' pooled ones are computed. A residual model
 (trained with ``residual = "team-lloyd"``) corrects a team policy: the joint action is
-``clip(base + scale * model)`` (:func:`agents.base.residual_action`); it needs the env's ``dict``
+``clip(base + scale * model)`` (:func:`clarity_gym.residual.residual_action`); it needs the env's ``dict``
 observation, which the base reads.
 """
 
@@ -21,14 +21,13 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from clarity_gym.residual import VECTOR_KEYS, TeamRowsBase
+
 from .base import Policy
 from .options import parse_options
 from .sb3_agent import OBS_FIELDS, ResidualModel, _same_space, config_differences
 
 __all__ = ["TeamRowsBase", "TeamSB3Policy", "make_team_ppo", "make_team_sac"]
-
-#: Vector-env keywords of the training env that are no config fields.
-VECTOR_KEYS = ("robot_rows", "row_reward")
 
 
 class TeamSB3Policy(ResidualModel):
@@ -123,23 +122,6 @@ class TeamSB3Policy(ResidualModel):
         actions, _ = self.model.predict(obs, deterministic=deterministic)
         B = len(next(iter(obs.values()))) // self.team_model.n_robots
         return self.add_base(observation, np.asarray(actions).reshape(B, self.team_model.n_robots, -1), state)
-
-
-class TeamRowsBase:
-    """A team policy acting for the robot rows of :class:`clarity_gym.envs.team.ClarityCoverageTeamRobotsVectorEnv`
-    (the base of a residual robot policy in training): ``predict`` reads the teams' joint ``dict``
-    observation from ``rows_env`` (the rows' own observations are not enough for it) and returns one
-    action per row ``(T * N, 2)``; a team starts an episode where any of its rows does."""
-
-    def __init__(self, team_policy: Policy, rows_env):
-        self.team_policy, self.rows_env = team_policy, rows_env
-
-    def predict(self, observation=None, state=None, episode_start=None, deterministic: bool = True):
-        N = self.rows_env.n_robots
-        starts = None if episode_start is None else np.asarray(episode_start, bool).reshape(-1, N).any(1)
-        actions, state = self.team_policy.predict(self.rows_env.team_observation(), state, starts, deterministic)
-        actions = np.asarray(actions)
-        return actions.reshape(-1, actions.shape[-1]), state
 
 
 def _make(algo):

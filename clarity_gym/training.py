@@ -22,6 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ._signals import sigterm_as_ctrl_c as _sigterm_as_ctrl_c
+from .algos import ALGOS, algo_class, check_algo
 
 __all__ = ["ALGOS", "TrainResult", "export_for_acting", "load_hyperparams", "make_train_env", "train", "whole_units",
            "HYPERPARAMS_PATH"]
@@ -31,20 +32,10 @@ HYPERPARAMS_PATH = Path(__file__).with_name("hyperparams.toml")
 _OWN_KEYS = frozenset({"n_envs", "env_kwargs", "normalize_reward", "policy", "residual", "residual_scale"})
 
 
-def _algo_class(name: str):
-    from stable_baselines3 import PPO, SAC
-
-    return {"ppo": PPO, "sac": SAC}[name]
-
-
-ALGOS = ("ppo", "sac")
-
-
 def load_hyperparams(env_id: str, algo: str, path: Path | str | None = None) -> dict:
     """The ``[algo."env_id"]`` table of the TOML file (default :data:`HYPERPARAMS_PATH`), over
     ``[algo.default]``. An unknown ``algo`` raises ``ValueError``."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
+    check_algo(algo)
     path = Path(path) if path is not None else HYPERPARAMS_PATH
     try:
         with path.open("rb") as f:
@@ -168,6 +159,7 @@ def train(
     log: Callable[[str], None] | None = None,
     shield: dict | None = None,
     callback=None,
+    residual_base=None,
 ) -> TrainResult:
     """Train ``algo`` on ``env_id`` for ``steps`` env steps; write ``out_dir/model.zip`` (SB3's, to continue
     training), ``out_dir/model.safetensors`` (the policy file, :func:`clarity_gym.sb3.save_policy`),
@@ -179,29 +171,69 @@ def train(
     ``env_kwargs``; ``learning_rate``/``clip_range`` may be ``"lin_X"`` (linear decay from X to 0). PPO
     trains whole rollouts of ``n_steps * n_envs`` env steps and SAC whole collection rounds of
     ``train_freq * n_envs``, so ``steps`` is rounded to the nearest whole number of those (at least one);
-    ``log`` (e.g. ``print``) gets that rounding as one line before training. The hyper-parameter
-    ``residual = SPEC`` (a policy of the contract, e.g. ``"landing-nominal"``) trains a residual policy:
-    the env steps with ``clip(base + residual_scale * action)`` (default scale 1;
-    :func:`clarity_gym.wrappers.VecResidualAction`), and the policy file records the base, so
-    ``ppo:PATH`` acts the same way. ``shield`` (a dict of
-    :class:`agents.cbf.ActionShield` options, ``{}`` for the defaults; ``ClarityLanding-v0``) filters
-    every action through the clarity CBF-QP during training
-    (:func:`clarity_gym.wrappers.VecLandingShield`). ``threads`` sets
-    ``torch.set_num_threads`` (1 is fastest for small MLPs on CPU). ``callback``: an SB3 callback run
-    with the others (e.g. :mod:`clarity_gym.distributed`'s validation scores). Every argument is checked before
-    anything is written. Ctrl-C or SIGTERM stops training cleanly and still saves the model and the policy
-    file (``interrupted`` and ``stopped_by`` are set). The logs are closed on return (continue training
-    from ``model.zip``).
+    ``log`` (e.g. ``print``) gets that rounding as one line before training.
+
+    Residual training: the hyper-parameter ``residual = SPEC`` (e.g. ``"landing-nominal"``) names the base
+    policy that the policy file records, so ``ppo:PATH`` acts as ``clip(base + residual_scale * model)``
+    (default scale 1); ``residual_base`` is that policy, acting during training
+    (:func:`clarity_gym.residual.VecResidualAction`): a policy object with ``predict``, or a factory
+    ``env -> policy`` called on one env of the task (on a team's robot rows, the team env with its
+    ``dict`` observation, :func:`clarity_gym.residual.base_env_kwargs`), e.g.
+    ``functools.partial(agents.make_policy, "landing-nominal")``. ``clarity-gym train`` makes it from the
+    spec. On robot rows the base acts for the rows through :class:`clarity_gym.residual.TeamRowsBase`.
+
+    ``shield`` (a dict of :class:`clarity_gym.envs.landing.cbf.ActionShield` options, ``{}`` for the
+    defaults; ``ClarityLanding-v0``) filters every action through the clarity CBF-QP during training
+    (:func:`clarity_gym.wrappers.VecLandingShield`), the composed residual action included. ``threads``
+    sets ``torch.set_num_threads`` (1 is fastest for small MLPs on CPU). ``callback``: an SB3 callback run
+    with the others (e.g. :mod:`clarity_gym.distributed`'s validation scores). Every argument is checked
+    before anything is written. Ctrl-C or SIGTERM stops training cleanly and still saves the model and the
+    policy file (``interrupted`` and ``stopped_by`` are set). The logs are closed on return (continue
+    training from ``model.zip``).
     """
-    import importlib.util
+    run = _check_arguments(env_id, algo, steps, hyperparams, hyperparams_path, env_kwargs, checkpoint_every,
+                           residual_base)
+    if threads is not None:
+        import torch
 
-    import torch
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
-    from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import VecNormalize
+        torch.set_num_threads(int(threads))
+    venv = _env_chain(run, seed, shield)
+    out = Path(out_dir)
+    model = _model(run, venv, seed, device, out)
+    if log is not None:
+        log(f"steps: {run.requested} asked -> {run.steps} trained ({run.steps // run.unit[0]} x {run.unit[1]}, "
+            "rounded to the nearest, at least one)")
+    bar = _progress_callback(run.steps, not progress)
+    extra = [c for c in (_checkpoints(run, checkpoint_every, out), callback) if c is not None]
+    learned = _learn_under_signals(model, run.steps, [bar, *extra], out)
+    _write_record(out, run, model, seed, shield, learned)
+    venv.close()
+    model.logger.close()  # the CSV / TensorBoard writers: complete, and no file left open
+    return TrainResult(learned.path, out, int(model.num_timesteps), learned.wall_s, learned.interrupted,
+                       list(getattr(bar, "returns", [])), model, learned.policy_path, learned.stopped_by)
 
-    from .sb3 import save_policy
 
+@dataclass
+class _Run:
+    """The checked settings of one training run."""
+
+    env_id: str
+    algo: str
+    steps: int  #: env steps to train, whole units
+    requested: int  #: env steps asked for
+    unit: tuple[int, str]  #: the training unit, ``(env steps, description)``
+    hp: dict  #: the algorithm's keyword arguments
+    n_envs: int
+    env_kwargs: dict
+    normalize_reward: bool
+    policy: Any  #: SB3 policy name, ``None``: chosen from the observation space
+    residual: dict | None  #: ``{"policy": SPEC, "scale": s}``
+    base: Any  #: the residual base policy
+
+
+def _check_arguments(env_id, algo, steps, hyperparams, hyperparams_path, env_kwargs, checkpoint_every,
+                     residual_base) -> _Run:
+    """Every argument checked and the hyper-parameters resolved, before anything is built or written."""
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     hp = load_hyperparams(env_id, algo, hyperparams_path)
@@ -217,54 +249,81 @@ def train(
     kw = {**hp.pop("env_kwargs", {}), **(env_kwargs or {})}
     normalize_reward = bool(hp.pop("normalize_reward", False))
     policy = hp.pop("policy", None)
-    base, residual = _residual(env_id, kw, hp.pop("residual", None), hp.pop("residual_scale", None))
-    if threads is not None:
-        torch.set_num_threads(int(threads))
-    out = Path(out_dir)
-
-    venv = make_train_env(env_id, n_envs, kw, seed)
-    if shield is not None:
-        from .wrappers import VecLandingShield
-
-        venv = VecLandingShield(venv, **shield)
-    if residual is not None:  # outside the shield: the shield filters the composed action
-        from .wrappers import VecResidualAction
-
-        if kw.get("robot_rows"):
-            from agents.team_rl import TeamRowsBase
-
-            base = TeamRowsBase(base, venv.unwrapped.venv)
-        venv = VecResidualAction(venv, base, residual["scale"])
-    if normalize_reward:
-        gamma = hp.get("gamma", 0.99)
-        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
-    if policy is None:
-        from gymnasium import spaces
-
-        policy = "MultiInputPolicy" if isinstance(venv.observation_space, spaces.Dict) else "MlpPolicy"
-    cls = _algo_class(algo)
+    base, residual = _residual(env_id, kw, hp.pop("residual", None), hp.pop("residual_scale", None), residual_base)
     if algo == "ppo" and "batch_size" in hp:  # SB3 warns when a minibatch would be truncated
         hp["batch_size"] = min(int(hp["batch_size"]), int(hp.get("n_steps", 2048)) * n_envs)
     for key in ("learning_rate", "clip_range"):
         if isinstance(hp.get(key), str):
             hp[key] = _schedule(key, hp[key])
-    requested = int(steps)
-    steps, unit = _round_steps(algo, requested, hp, n_envs)
-    model = cls(policy, venv, seed=seed, device=device, verbose=0, **hp)
+    rounded, unit = _round_steps(algo, int(steps), hp, n_envs)
+    return _Run(env_id, algo, rounded, int(steps), unit, hp, n_envs, kw, normalize_reward, policy, residual, base)
+
+
+def _env_chain(run: _Run, seed: int, shield: dict | None):
+    """The training ``VecEnv``: the task's envs, the shield, the residual action outside it (the shield
+    filters the composed action), reward normalisation last."""
+    venv = make_train_env(run.env_id, run.n_envs, run.env_kwargs, seed)
+    if shield is not None:
+        from .wrappers import VecLandingShield
+
+        venv = VecLandingShield(venv, **shield)
+    if run.residual is not None:
+        from .residual import TeamRowsBase, VecResidualAction
+
+        base = TeamRowsBase(run.base, venv.unwrapped.venv) if run.env_kwargs.get("robot_rows") else run.base
+        venv = VecResidualAction(venv, base, run.residual["scale"])
+    if run.normalize_reward:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=run.hp.get("gamma", 0.99))
+    return venv
+
+
+def _model(run: _Run, venv, seed: int, device: str, out: Path):
+    """The SB3 model on ``venv``, logging to ``out`` and carrying the task it trains on."""
+    import importlib.util
+
+    from gymnasium import spaces
+    from stable_baselines3.common.logger import configure
+
+    if run.policy is None:
+        run.policy = "MultiInputPolicy" if isinstance(venv.observation_space, spaces.Dict) else "MlpPolicy"
+    model = algo_class(run.algo)(run.policy, venv, seed=seed, device=device, verbose=0, **run.hp)
     out.mkdir(parents=True, exist_ok=True)
     formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])
     model.set_logger(configure(str(out), formats))
-    model.clarity_env_id = env_id
-    model.clarity_env_kwargs = kw
-    model.clarity_residual = residual
-    bar = _progress_callback(steps, not progress)
-    callbacks = [bar]
-    if checkpoint_every:
-        callbacks.append(CheckpointCallback(checkpoint_every // n_envs, str(out / "checkpoints"), name_prefix=algo))
-    if callback is not None:
-        callbacks.append(callback)
-    if log is not None:
-        log(f"steps: {requested} asked -> {steps} trained ({steps // unit[0]} x {unit[1]}, rounded to the nearest, at least one)")
+    model.clarity_env_id = run.env_id
+    model.clarity_env_kwargs = run.env_kwargs
+    model.clarity_residual = run.residual
+    return model
+
+
+def _checkpoints(run: _Run, every: int, out: Path):
+    """SB3's checkpoint callback every ``every`` env steps, or ``None``."""
+    if not every:
+        return None
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    return CheckpointCallback(every // run.n_envs, str(out / "checkpoints"), name_prefix=run.algo)
+
+
+@dataclass
+class _Learned:
+    path: Path  #: the SB3 model
+    policy_path: Path  #: the policy file
+    wall_s: float
+    interrupted: bool
+    stopped_by: str | None
+
+
+def _learn_under_signals(model, steps: int, callbacks: list, out: Path) -> _Learned:
+    """``model.learn`` with Ctrl-C and SIGTERM as a clean stop, then the model and the policy file saved
+    (a SIGTERM while saving waits for the files)."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from .sb3 import save_policy
+
+    bar = callbacks[0]
     t0 = time.perf_counter()
     interrupted, stopped_by = False, None
     with _sigterm_as_ctrl_c() as term:
@@ -282,56 +341,53 @@ def train(
         policy_path = save_policy(model, out / "model.safetensors")
         if term["got"] and not interrupted:
             interrupted, stopped_by = True, term["got"]
+    return _Learned(path, policy_path, wall, interrupted, stopped_by)
+
+
+def _write_record(out: Path, run: _Run, model, seed: int, shield, learned: _Learned) -> None:
+    """``out/train.json``: the settings and the timing."""
     info: dict[str, Any] = {
-        "env_id": env_id,
-        "algo": algo,
+        "env_id": run.env_id,
+        "algo": run.algo,
         "seed": seed,
         "steps": int(model.num_timesteps),
-        "requested_steps": requested,
-        "n_envs": n_envs,
-        "env_kwargs": kw,
-        "normalize_reward": normalize_reward,
+        "requested_steps": run.requested,
+        "n_envs": run.n_envs,
+        "env_kwargs": run.env_kwargs,
+        "normalize_reward": run.normalize_reward,
         "shield": shield,
-        "residual": residual,
-        "policy": policy,
-        "hyperparams": hp,
-        "wall_s": wall,
-        "interrupted": interrupted,
-        "stopped_by": stopped_by,
+        "residual": run.residual,
+        "policy": run.policy,
+        "hyperparams": run.hp,
+        "wall_s": learned.wall_s,
+        "interrupted": learned.interrupted,
+        "stopped_by": learned.stopped_by,
     }
     (out / "train.json").write_text(json.dumps(info, indent=2, default=str))
-    venv.close()
-    model.logger.close()  # the CSV / TensorBoard writers: complete, and no file left open
-    return TrainResult(path, out, int(model.num_timesteps), wall, interrupted, list(getattr(bar, "returns", [])), model,
-                       policy_path, stopped_by)
 
 
-def _residual(env_id: str, env_kwargs: dict, spec, scale):
-    """``(base policy, {"policy": spec, "scale": scale})`` for the ``residual`` hyper-parameters, or
-    ``(None, None)``; the base is made (so checked) on one env of the task. ``ValueError`` naming a bad value."""
+def _residual(env_id: str, env_kwargs: dict, spec, scale, base):
+    """``(base policy, {"policy": spec, "scale": scale})`` for the ``residual`` hyper-parameters and
+    ``residual_base``, or ``(None, None)``; a factory is called (so checked) on one env of the task.
+    ``ValueError`` naming a bad value."""
     if spec is None:
         if scale is not None:
             raise ValueError(f"hyper-parameter 'residual_scale' ({scale!r}) needs 'residual', the base policy's spec")
+        if base is not None:
+            raise ValueError("residual_base needs the hyper-parameter 'residual', the base policy's spec that "
+                             "the policy file records")
         return None, None
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"hyper-parameter 'residual' must be a policy spec such as 'landing-nominal', got {spec!r}")
-    import gymnasium as gym
-
-    from agents.base import make_policy
-
     from .sb3 import check_residual
+    from .residual import make_base
 
     record = check_residual({"policy": spec.strip(), "scale": 1.0 if scale is None else scale}, "hyper-parameter")
-    if env_kwargs.get("robot_rows"):  # a team policy corrected robot by robot: it acts on the team's dict view
-        from agents.team_rl import VECTOR_KEYS
-
-        env_kwargs = {**{k: v for k, v in env_kwargs.items() if k not in VECTOR_KEYS}, "obs_type": "dict"}
-    env = gym.make(env_id, **env_kwargs)
-    try:
-        base = make_policy(record["policy"], env)
-    finally:
-        env.close()
-    return base, record
+    if base is None:
+        raise ValueError(f"hyper-parameter 'residual' = {spec!r} trains a correction to that policy: pass it as "
+                         f"residual_base, a policy or a factory env -> policy such as "
+                         f"functools.partial(agents.make_policy, {spec.strip()!r})")
+    return make_base(base, env_id, env_kwargs), record
 
 
 def _round_steps(algo: str, steps: int, hp: dict, n_envs: int) -> tuple[int, tuple[int, str]]:

@@ -5,11 +5,9 @@
   reachable at ``T`` (paper Sec. III, eq. HJB), from the cached oracle solve of the env's config; at the
   episode's end ``info`` reports ``oracle_value``, ``q_final = q(T)`` and ``gap = 1 - q(T) / V*``.
 - :class:`LandingShield` / :class:`VecLandingShield` (``ClarityLanding-v0``): the clarity HOCBF-QP of
-  Sec. IV-D (:class:`agents.cbf.ActionShield`) applied to every action, as an action wrapper of a
-  single env or of an SB3 ``VecEnv`` (training with the shield in the loop); ``info`` counts the
-  interventions and infeasible steps.
-- :func:`VecResidualAction`: an SB3 ``VecEnv`` whose actions are corrections to a base policy's
-  (residual RL: the env gets ``clip(base(obs) + scale * action)``), for ``residual = SPEC`` training.
+  Sec. IV-D (:class:`clarity_gym.envs.landing.cbf.ActionShield`) applied to every action, as an action
+  wrapper of a single env or of an SB3 ``VecEnv`` (training with the shield in the loop); ``info`` counts
+  the interventions and infeasible steps.
 """
 
 from __future__ import annotations
@@ -18,8 +16,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
-__all__ = ["LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VecResidualAction", "VectorOracleGap",
-           "gap"]
+from .batching import batch_obs
+
+__all__ = ["LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VectorOracleGap", "gap"]
 
 
 def gap(q_final, oracle_value):
@@ -186,20 +185,18 @@ def _landing_config(env_or_config):
 
 class LandingShield(gym.Wrapper):
     """``ClarityLanding-v0`` with every action passed through the clarity HOCBF-QP
-    (:class:`agents.cbf.ActionShield`, keyword arguments ``alpha1``, ``alpha2``, ``margin``), evaluated
-    at the observation the action answers, exactly as the ``cbf-qp:nominal=...`` policy filters its
-    nominal input.
+    (:class:`~clarity_gym.envs.landing.cbf.ActionShield`, keyword arguments ``alpha1``, ``alpha2``,
+    ``margin``, ``tilt_limit``), evaluated at the observation the action answers, exactly as the
+    ``cbf-qp:nominal=...`` policy filters its nominal input.
 
-    ``info`` adds ``shield_status`` (index into :data:`agents.cbf.QP_STATUS`), ``intervened`` (the filter
-    changed the input this step), and the episode's running counts ``interventions`` and
-    ``infeasible_steps``.
+    ``info`` adds ``shield_status`` (index into :data:`~clarity_gym.envs.landing.cbf.QP_STATUS`),
+    ``intervened`` (the filter changed the input this step), and the episode's running counts
+    ``interventions`` and ``infeasible_steps``.
     """
 
     def __init__(self, env: gym.Env, **cbf):
         super().__init__(env)
-        from agents.cbf import ActionShield
-
-        from agents.base import batch_obs
+        from .envs.landing.cbf import ActionShield
 
         self._cbf = cbf
         self.shield = ActionShield(_landing_config(env.unwrapped), **cbf)
@@ -208,7 +205,7 @@ class LandingShield(gym.Wrapper):
         self.interventions = self.infeasible_steps = 0
 
     def reset(self, **kwargs):
-        from agents.cbf import ActionShield
+        from .envs.landing.cbf import ActionShield
 
         obs, info = self.env.reset(**kwargs)
         if kwargs.get("options"):  # the task may have changed (e.g. Q, R1): the shield follows it
@@ -233,12 +230,12 @@ class LandingShield(gym.Wrapper):
 
 def VecLandingShield(venv, **cbf):
     """An SB3 ``VecEnv`` wrapper (``ClarityLanding-v0``) filtering every action by
-    :class:`agents.cbf.ActionShield` at the observation it answers (the rollout buffer keeps the policy's
-    own actions: the policy learns in the shielded task). Each step's infos carry ``intervened`` and
-    ``shield_status``; ``counts`` totals the QP outcomes."""
+    :class:`~clarity_gym.envs.landing.cbf.ActionShield` at the observation it answers (the rollout buffer
+    keeps the policy's own actions: the policy learns in the shielded task). Each step's infos carry
+    ``intervened`` and ``shield_status``; ``counts`` totals the QP outcomes."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    from agents.cbf import QP_STATUS, ActionShield
+    from .envs.landing.cbf import QP_STATUS, ActionShield
 
     class _VecLandingShield(VecEnvWrapper):
         def __init__(self, venv):
@@ -268,35 +265,3 @@ def VecLandingShield(venv, **cbf):
 
     return _VecLandingShield(venv)
 
-
-def VecResidualAction(venv, base, scale: float):
-    """An SB3 ``VecEnv`` wrapper for residual RL: the policy's action ``a`` is a correction to ``base``'s
-    (a policy of the contract, acting on the same observations with its own recurrent state, reset at
-    each episode's start), and the wrapped env steps with
-    :func:`agents.base.residual_action` ``clip(base(obs) + scale * a)``. The rollout buffer keeps ``a``."""
-    from stable_baselines3.common.vec_env import VecEnvWrapper
-
-    from agents.base import residual_action
-
-    class _VecResidualAction(VecEnvWrapper):
-        def __init__(self, venv):
-            super().__init__(venv)
-            self.base, self.scale = base, float(scale)
-            self._obs = self._state = None
-            self._starts = np.ones(self.num_envs, bool)
-
-        def reset(self):
-            self._obs = self.venv.reset()
-            self._state, self._starts = None, np.ones(self.num_envs, bool)
-            return self._obs
-
-        def step_async(self, actions):
-            a_base, self._state = self.base.predict(self._obs, self._state, self._starts, deterministic=True)
-            self.venv.step_async(residual_action(a_base, actions, self.scale, self.action_space))
-
-        def step_wait(self):
-            obs, rewards, dones, infos = self.venv.step_wait()
-            self._obs, self._starts = obs, np.asarray(dones, bool)
-            return obs, rewards, dones, infos
-
-    return _VecResidualAction(venv)

@@ -1,7 +1,8 @@
 """Residual policies: a learned correction to a base policy of the contract (``residual = SPEC`` in
-training, :func:`clarity_gym.wrappers.VecResidualAction`); the policy file records the base, so
-``ppo:PATH`` / ``team-ppo:PATH`` act as ``clip(base + scale * model)``."""
+training with the base passed as ``residual_base``, :func:`clarity_gym.residual.VecResidualAction`); the
+policy file records the base, so ``ppo:PATH`` / ``team-ppo:PATH`` act as ``clip(base + scale * model)``."""
 
+import functools
 import json
 
 import gymnasium as gym
@@ -18,13 +19,14 @@ from clarity_gym.training import train
 
 LANDING_HP = {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1, "residual": "landing-nominal",
               "residual_scale": 0.3}
+NOMINAL = functools.partial(make_policy, "landing-nominal")  # the base, made by train on one env of the task
 
 
 @pytest.fixture(scope="module")
 def landing_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("residual") / "run"
     return train("ClarityLanding-v0", "ppo", 128, out_dir=out, hyperparams=LANDING_HP, checkpoint_every=0,
-                 progress=False, env_kwargs={"site": "random"})
+                 progress=False, env_kwargs={"site": "random"}, residual_base=NOMINAL)
 
 
 def test_residual_action_adds_the_scaled_correction_and_clips():
@@ -68,7 +70,7 @@ def test_a_zero_correction_is_the_base_and_the_shield_composes(landing_run, tmp_
 def test_training_with_the_shield_keeps_the_residual_outside_it(tmp_path):
     """The shield filters the composed action: h stays above the margin."""
     r = train("ClarityLanding-v0", "ppo", 128, out_dir=tmp_path / "run", hyperparams=LANDING_HP, shield={},
-              checkpoint_every=0, progress=False)
+              checkpoint_every=0, progress=False, residual_base=NOMINAL)
     env = gym.make("ClarityLanding-v0", site="random")
     ep = rollout(make_policy(f"cbf-qp:nominal=ppo:{r.policy_path}", env), env, 0, max_steps=200, info=["h"])
     assert ep.info["h"].min() >= 1e-3
@@ -83,10 +85,38 @@ def test_training_with_the_shield_keeps_the_residual_outside_it(tmp_path):
 ])
 def test_bad_residual_settings_are_named_before_anything_is_written(tmp_path, hp, match):
     out = tmp_path / "run"
+    spec = hp.get("residual")
+    base = functools.partial(make_policy, spec) if isinstance(spec, str) else None
     with pytest.raises(ValueError, match=match):
         train("ClarityLanding-v0", "ppo", 128, out_dir=out, hyperparams={"n_envs": 2, "n_steps": 64, **hp},
-              checkpoint_every=0, progress=False)
+              checkpoint_every=0, progress=False, residual_base=base)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("hp, base, match", [
+    ({"residual": "landing-nominal"}, None, "residual_base"),  # the spec alone: the library makes no policy
+    ({}, NOMINAL, "'residual'"),  # a base the policy file could not record
+    ({"residual": "landing-nominal"}, "landing-nominal", "residual_base"),  # a spec is not a policy
+    ({"residual": "landing-nominal"}, lambda env: None, "not a policy"),
+])
+def test_the_residual_base_is_a_policy_or_a_factory_that_train_checks(tmp_path, hp, base, match):
+    out = tmp_path / "run"
+    with pytest.raises(ValueError, match=match):
+        train("ClarityLanding-v0", "ppo", 128, out_dir=out, hyperparams={"n_envs": 2, "n_steps": 64, **hp},
+              checkpoint_every=0, progress=False, residual_base=base)
+    assert not out.exists()
+
+
+def test_a_ready_base_policy_object_trains_as_its_factory(tmp_path):
+    env = gym.make("ClarityLanding-v0")
+    hp = {**LANDING_HP, "n_steps": 32}
+    a = train("ClarityLanding-v0", "ppo", 64, out_dir=tmp_path / "a", hyperparams=hp, checkpoint_every=0,
+              progress=False, residual_base=make_policy("landing-nominal", env))
+    b = train("ClarityLanding-v0", "ppo", 64, out_dir=tmp_path / "b", hyperparams=hp, checkpoint_every=0,
+              progress=False, residual_base=NOMINAL)
+    assert a.model.clarity_residual == b.model.clarity_residual == {"policy": "landing-nominal", "scale": 0.3}
+    for pa, pb in zip(a.model.policy.parameters(), b.model.policy.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
 
 
 def test_a_team_residual_corrects_the_team_baseline(tmp_path):
@@ -95,7 +125,7 @@ def test_a_team_residual_corrects_the_team_baseline(tmp_path):
     hp = {"n_envs": 8, "n_steps": 16, "batch_size": 64, "n_epochs": 1, "residual": "team-lloyd",
           "residual_scale": 0.5}
     r = train("ClarityCoverageTeamDecay-v0", "ppo", 128, out_dir=tmp_path / "run", hyperparams=hp,
-              checkpoint_every=0, progress=False)
+              checkpoint_every=0, progress=False, residual_base=functools.partial(make_policy, "team-lloyd"))
     env = gym.make("ClarityCoverageTeamDecay-v0")
     policy = make_policy(f"team-ppo:{r.policy_path}", env)
     base = make_policy("team-lloyd", env)
@@ -126,7 +156,7 @@ def test_a_landing_model_trained_on_other_reward_weights_flies_the_same_task(tmp
     """Reward weights (``LandingConfig.REWARD_KEYS``) may differ between a model and its env; a vehicle
     or sensor field may not."""
     r = train("ClarityLanding-v0", "ppo", 128, out_dir=tmp_path / "run", hyperparams=LANDING_HP, checkpoint_every=0,
-              progress=False, env_kwargs={"error_scale": 0.1, "time_cost": 0.0})
+              progress=False, env_kwargs={"error_scale": 0.1, "time_cost": 0.0}, residual_base=NOMINAL)
     policy = make_policy(f"ppo:{r.policy_path}", gym.make("ClarityLanding-v0", site="random"))
     assert policy.residual["policy"] == "landing-nominal"
     with pytest.raises(ValueError, match="R1"):

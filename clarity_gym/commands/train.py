@@ -78,6 +78,7 @@ def run(args) -> int:
         kwargs = dict(hyperparams=parse_assignments(args.set), hyperparams_path=args.hyperparams,
                       env_kwargs=parse_assignments(args.env_kwargs),
                       shield=None if args.shield is None else parse_assignments(args.shield))
+        kwargs.update(_residual_base(args.env, args.algo, kwargs["hyperparams"], args.hyperparams))
     except ValueError as e:
         return fail(e)
     if args.tune is not None:
@@ -107,6 +108,20 @@ def run(args) -> int:
         print(f"{stop_message(result.stopped_by)}: the saved model is the one at that point", file=sys.stderr)
         return EXIT_STATUS[result.stopped_by or "SIGINT"]
     return 0
+
+
+def _residual_base(env_id: str, algo: str, overrides: dict, path) -> dict:
+    """``{"residual_base": factory}`` when the hyper-parameters name a residual base (``residual = SPEC``):
+    the factory ``env -> agents.make_policy(SPEC, env)``, which ``train`` calls on one env of the task."""
+    import functools
+
+    from agents import make_policy
+    from clarity_gym.training import load_hyperparams
+
+    spec = {**load_hyperparams(env_id, algo, path), **overrides}.get("residual")
+    if not isinstance(spec, str) or not spec.strip():
+        return {}  # none, or a bad value that train names
+    return {"residual_base": functools.partial(make_policy, spec.strip())}
 
 
 def _tune(args, out: Path, kwargs: dict) -> int:
