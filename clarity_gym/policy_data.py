@@ -114,8 +114,8 @@ def _walk_ints(value, where: str, p: Path):
     if isinstance(value, bool) or value is None:
         return
     if isinstance(value, int):
-        if not 0 <= value <= MAX_WIDTH:
-            raise ValueError(f"{p}: {where} = {value} is outside [0, {MAX_WIDTH}]")
+        if not -MAX_WIDTH <= value <= MAX_WIDTH:
+            raise ValueError(f"{p}: {where} = {value} is outside [-{MAX_WIDTH}, {MAX_WIDTH}]")
     elif isinstance(value, float):
         if not math.isfinite(value):
             raise ValueError(f"{p}: {where} = {value} is not finite")

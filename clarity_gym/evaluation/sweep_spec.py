@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from ..policy_file import check_spec_from_file
 from ..toml_spec import check_keys, check_values, one_of, read_toml, seed_range, spec_error, spec_int
 from .chunks import DEFAULT_CHUNK
 
@@ -127,11 +128,13 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 def _check_spec_text(where, spec: str) -> None:
     """A policy spec of a spec file names no code: a plain name, no ``trust`` option, no ``.zip``."""
-    name, _, arg = spec.partition(":")
-    keys = [item.partition("=")[0].strip().lower() for item in re.split(r"[,;]", arg) if "=" in item]
-    if not _NAME.fullmatch(name) or "trust" in keys or ".zip" in spec.lower():
+    try:
+        if not _NAME.fullmatch(spec.partition(":")[0]):
+            raise ValueError(spec)
+        check_spec_from_file(spec, where)  # the rule for every spec read from a file
+    except ValueError:
         raise _err(where, f"policy {spec!r}: a spec file names registered policies and plain options, never "
-                          "'trust' or a pickled '.zip' (those run code)")
+                          "'trust' or a pickled '.zip' (those run code)") from None
 
 
 def _policies(where, p) -> dict[str, dict]:
