@@ -36,9 +36,28 @@ def from_overrides(cls, base=None, overrides: Mapping[str, Any] | None = None, *
     return dataclasses.replace(base, **overrides)
 
 
-def check_number(key: str, value, *, low=None, high=None, low_open=False, high_open=False, integer=False):
+#: Limits every config checks before anything is allocated or looped over (docs/envs.md, "Limits"):
+#: the smallest positive and the largest magnitude of a physical number (a length, speed, time, rate,
+#: noise level, decay, variance or cost), so that its squares, reciprocals and products stay finite in
+#: float32 observations and rewards;
+MIN_SCALE, MAX_SCALE = 1e-9, 1e9
+#: the most steps in an episode (``horizon / dt``) and in a rendered trail;
+MAX_STEPS = 10**7
+#: the most cells of a grid (with per-robot maps, robots times cells);
+MAX_CELLS = 2**22
+#: the largest rendered frame's side (pixels).
+MAX_RENDER_SIZE = 4096
+#: ``check_number(key, v, **SCALE)``: a positive physical scale in ``[MIN_SCALE, MAX_SCALE]``.
+SCALE = {"low": MIN_SCALE, "high": MAX_SCALE}
+#: ``check_number(key, v, **MAGNITUDE)``: a signed physical number in ``[-MAX_SCALE, MAX_SCALE]``.
+MAGNITUDE = {"low": -MAX_SCALE, "high": MAX_SCALE}
+
+
+def check_number(key: str, value, *, low=None, high=None, low_open=False, high_open=False, integer=False,
+                 allow_inf=False):
     """``value`` as a plain ``int`` (an integer type) or ``float``; ``ValueError`` naming ``key`` unless it is
-    a finite real number (Python or numpy; not a bool, not complex) in the given range."""
+    a finite real number (Python or numpy; not a bool, not complex) in the given range. ``allow_inf``: ``+inf``
+    passes too (whatever ``high``)."""
     if isinstance(value, numbers.Complex) and not isinstance(value, numbers.Real):
         raise ValueError(f"config key {key!r} must be a real number, got the complex number {value!r}")
     v = None
@@ -47,6 +66,8 @@ def check_number(key: str, value, *, low=None, high=None, low_open=False, high_o
             v = int(value) if isinstance(value, numbers.Integral) else float(value)
         except (OverflowError, ValueError):
             v = None
+    if allow_inf and v == math.inf:
+        return v
     ok = v is not None and (isinstance(v, int) or math.isfinite(v))
     if ok and integer:
         ok = isinstance(v, int) or v.is_integer()
@@ -59,8 +80,22 @@ def check_number(key: str, value, *, low=None, high=None, low_open=False, high_o
         hi = "" if high is None else (f"< {high}" if high_open else f"<= {high}")
         rng = " and ".join(s for s in (lo, hi) if s)
         kind = "an integer" if integer else "a finite number"
-        raise ValueError(f"config key {key!r} must be {kind}{' ' + rng if rng else ''}, got {value!r}")
+        raise ValueError(f"config key {key!r} must be {kind}{' ' + rng if rng else ''}{' (or inf)' if allow_inf else ''}, "
+                         f"got {_short(value)}")
     return v
+
+
+def _short(value) -> str:
+    """``repr(value)``, cut to 200 characters (a huge array or string stays readable)."""
+    r = repr(value)
+    return r if len(r) <= 200 else r[:200] + "..."
+
+
+def check_bool(key: str, value) -> bool:
+    """``value`` as a ``bool`` (Python or numpy); ``ValueError`` naming ``key`` for anything else."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"config key {key!r} must be a bool, got {_short(value)}")
+    return bool(value)
 
 
 def set_number(config, key: str, **limits):
@@ -69,23 +104,48 @@ def set_number(config, key: str, **limits):
     object.__setattr__(config, key, check_number(key, getattr(config, key), **limits))
 
 
+def set_time_steps(config) -> None:
+    """Check a config's ``horizon`` and ``dt`` (each a scale, ``dt <= horizon``) and its step count
+    ``round(horizon / dt)`` (at most :data:`MAX_STEPS`), storing plain floats."""
+    set_number(config, "horizon", **SCALE)
+    set_number(config, "dt", **SCALE)
+    if config.dt > config.horizon:
+        raise ValueError(f"config key 'dt' must be <= horizon ({config.horizon!r}), got {config.dt!r}")
+    steps = config.horizon / config.dt
+    if steps > MAX_STEPS + 0.5:
+        raise ValueError(
+            f"config keys 'horizon'/'dt' give {steps:.3g} steps per episode (horizon={config.horizon!r}, "
+            f"dt={config.dt!r}); at most {MAX_STEPS} are allowed")
+
+
 def check_choice(key: str, value, choices):
-    if value not in choices:
-        raise ValueError(f"config key {key!r} must be one of {sorted(choices)}, got {value!r}")
+    """``value`` if it is one of ``choices`` (strings), else ``ValueError`` naming ``key``."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"config key {key!r} must be one of {sorted(choices)}, got {_short(value)}")
     return value
 
 
+def is_name(value, name: str) -> bool:
+    """Whether ``value`` is the string ``name`` (an array or other object is not, without comparing it)."""
+    return isinstance(value, str) and value == name
+
+
 def check_pair(key: str, value, *, low=None, high=None):
-    """A length-2 tuple of finite numbers, each in ``[low, high]``."""
+    """A length-2 tuple of finite floats (each a real number as :func:`check_number` takes it, not a string
+    or a bool), each in ``[low, high]``."""
     try:
-        pair = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"config key {key!r} must be a pair of numbers, got {value!r}") from None
-    if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
-        raise ValueError(f"config key {key!r} must be a pair of finite numbers, got {value!r}")
+        items = None if isinstance(value, (str, bytes)) else tuple(value)
+    except TypeError:
+        items = None
+    if items is None or len(items) != 2:
+        raise ValueError(f"config key {key!r} must be a pair of numbers, got {_short(value)}")
+    try:
+        pair = tuple(float(check_number(key, v)) for v in items)
+    except ValueError:
+        raise ValueError(f"config key {key!r} must be a pair of finite numbers, got {_short(value)}") from None
     for v in pair:
         if (low is not None and v < low) or (high is not None and v > high):
-            raise ValueError(f"config key {key!r} must lie in [{low}, {high}], got {value!r}")
+            raise ValueError(f"config key {key!r} must lie in [{low}, {high}], got {_short(value)}")
     return pair
 
 

@@ -8,38 +8,31 @@ import math
 
 import numpy as np
 
+from ..config import MAX_SCALE, check_number
+
 __all__ = ["MATERN_NU", "matern", "cell_correlation", "check_kernel", "check_positive"]
 
 #: Smoothness values with a closed form: 0.5 (exponential / OU), 1.5, 2.5 and ``inf`` (squared exponential).
 MATERN_NU = (0.5, 1.5, 2.5, math.inf)
+_FAR = 1e4  # distances in length scales beyond which every kernel is 0 in float64
 
 
 def check_positive(value, name: str) -> float:
-    """``value`` as a float; ``ValueError`` naming ``name`` unless it is a finite number > 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return v
+    """``value`` as a float; ``ValueError`` naming ``name`` unless it is a finite number > 0
+    (:func:`clarity_gym.config.check_number`: not a bool or a string)."""
+    return float(check_number(name, value, low=0, low_open=True))
 
 
 def check_kernel(length_scale, nu) -> tuple[float, float]:
-    """``(length_scale, nu)`` as floats; ``ValueError`` naming a negative or non-finite length scale or an
-    unsupported smoothness."""
+    """``(length_scale, nu)`` as floats; ``ValueError`` naming a length scale that is not a number in
+    ``[0, MAX_SCALE]`` or a smoothness not in :data:`MATERN_NU` (bools and strings are not numbers)."""
+    ell = float(check_number("length_scale", length_scale, low=0, high=MAX_SCALE))
     try:
-        ell = float(length_scale)
-    except (TypeError, ValueError):
-        raise ValueError(f"length_scale must be a number >= 0, got {length_scale!r}") from None
-    if not math.isfinite(ell) or ell < 0:
-        raise ValueError(f"length_scale must be a finite number >= 0, got {length_scale!r}")
-    try:
-        v = float(nu)
-    except (TypeError, ValueError):
-        v = float("nan")
+        v = float(check_number("nu", nu, allow_inf=True))
+    except ValueError:
+        v = math.nan
     if v not in MATERN_NU:
-        raise ValueError(f"nu must be one of {MATERN_NU}, got {nu!r}")
+        raise ValueError(f"config key 'nu' must be one of {MATERN_NU}, got {nu!r}")
     return ell, v
 
 
@@ -52,7 +45,9 @@ def matern(r, length_scale: float, nu: float = 1.5):
     r = np.asarray(r, dtype=np.float64)
     if ell == 0.0:
         return (r == 0).astype(np.float64)
-    d = r / ell
+    with np.errstate(over="ignore"):
+        d = r / ell
+    d = np.minimum(d, _FAR)  # a tiny length scale: k = 0 beyond the cell itself, not inf * 0
     if nu == 0.5:
         return np.exp(-d)
     if nu == 1.5:

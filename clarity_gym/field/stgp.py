@@ -23,6 +23,7 @@ import math
 import numpy as np
 import scipy.fft as sfft
 
+from ..config import check_number
 from ..grid import Grid
 from .kernels import cell_correlation, check_kernel, check_positive, matern
 
@@ -175,20 +176,19 @@ class MaternSampler:
 
 
 def _check_time_scale(time_scale, shape):
-    """``time_scale`` as a float or a read-only float64 ``shape`` array, every value > 0 (``inf`` allowed)."""
+    """``time_scale`` as a float or a read-only float64 ``shape`` array, every value > 0 (``inf`` allowed);
+    a scalar is checked by :func:`clarity_gym.config.check_number` (not a bool or a string), a map must be a
+    real (not boolean) array."""
     if np.ndim(time_scale) == 0:
-        try:
-            tau = float(time_scale)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"time_scale must be a number > 0 or an array of shape {shape}, got {time_scale!r}") from None
-        if not tau > 0:
-            raise ValueError(f"time_scale must be > 0 (inf: static), got {time_scale!r}")
-        return tau
+        tau = time_scale.item() if isinstance(time_scale, np.ndarray) else time_scale
+        return float(check_number("time_scale", tau, low=0, low_open=True, allow_inf=True))
     try:
-        tau = np.array(time_scale, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"time_scale map must be numeric, got {time_scale!r}") from None
+        tau = np.asarray(time_scale)
+    except ValueError:  # a ragged nested list
+        tau = np.asarray(None)
+    if tau.dtype.kind not in "iuf":
+        raise ValueError(f"time_scale map must be a real array, got {time_scale!r}")
+    tau = np.array(tau, dtype=np.float64)
     if tau.shape != tuple(shape):
         raise ValueError(f"time_scale map must have the grid's shape {tuple(shape)}, got {tau.shape}")
     bad = ~(tau > 0)

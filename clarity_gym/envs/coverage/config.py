@@ -8,7 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from ...config import SPLITS, check_choice, check_number, check_pair, set_number
+from ...config import (
+    MAGNITUDE, MAX_CELLS, MAX_RENDER_SIZE, MAX_SCALE, MAX_STEPS, MIN_SCALE, SCALE, SPLITS, check_bool, check_choice,
+    check_number, check_pair, is_name, set_number, set_time_steps,
+)
 from ...dynamics import DubinsBoat, SingleIntegrator
 from ...grid import Grid
 from ...sensing import ConstantNoise, DiskFootprint, GaussianFootprint
@@ -26,6 +29,22 @@ RESET_KEYS = frozenset({"start", "heading", "target", "target_kwargs", "q0", "sp
 FIELDS = ("brownian", "stgp", "data")
 #: The most cells a correlated (``correlation="gp"``) filter keeps a dense joint covariance over.
 MAX_CORRELATED_CELLS = 64 * 64
+#: The smallest prior clarity with a field: its prior variance ``1 / q0 - 1`` is at most ``MAX_SCALE``.
+MIN_Q0_FIELD = 1.0 / (1.0 + MAX_SCALE)
+
+
+def check_grid(g: Grid, maps: int = 1) -> None:
+    """``ValueError`` naming ``grid_shape`` / ``bounds`` unless ``maps`` maps of ``g`` hold at most
+    :data:`~clarity_gym.config.MAX_CELLS` cells, the bounds lie within ``MAX_SCALE`` and a cell is at least
+    ``MIN_SCALE`` wide."""
+    n = g.shape[0] * g.shape[1] * maps
+    if n > MAX_CELLS:
+        what = f"{maps} maps of {g.shape} cells" if maps > 1 else f"grid_shape {g.shape}"
+        raise ValueError(f"config key 'grid_shape': {what} hold {n} cells; at most {MAX_CELLS} are allowed")
+    if any(abs(v) > MAX_SCALE for b in g.bounds for v in b) or min(g.cell_size) < MIN_SCALE:
+        raise ValueError(
+            f"config key 'bounds' must lie within [-{MAX_SCALE:g}, {MAX_SCALE:g}] with cells at least {MIN_SCALE:g} "
+            f"wide, got {g.bounds!r} over grid_shape {g.shape}")
 
 
 @dataclass(frozen=True)
@@ -80,6 +99,7 @@ class CoverageConfig:
             g = Grid(self.grid_shape, self.bounds)
         except ValueError as e:
             raise ValueError(f"config key 'grid_shape'/'bounds': {e}") from None
+        check_grid(g)
         object.__setattr__(self, "grid_shape", g.shape)
         object.__setattr__(self, "bounds", g.bounds)
         check_choice("dynamics", self.dynamics, {"single_integrator", "dubins"})
@@ -93,19 +113,18 @@ class CoverageConfig:
             if any(p > n for p, n in zip(pool, g.shape)):
                 raise ValueError(f"config key 'ego_pool' must not exceed grid_shape {g.shape}, got {self.ego_pool!r}")
             object.__setattr__(self, "ego_pool", pool)
-        set_number(self, "max_speed", low=0, low_open=True)
-        set_number(self, "max_turn_rate", low=0, low_open=True)
-        set_number(self, "footprint_radius", low=0, low_open=True)
-        set_number(self, "C", low=0)
-        set_number(self, "R", low=0, low_open=True)
+        set_number(self, "max_speed", **SCALE)
+        set_number(self, "max_turn_rate", **SCALE)
+        set_number(self, "footprint_radius", **SCALE)
+        set_number(self, "C", low=0, high=MAX_SCALE)
+        set_number(self, "R", **SCALE)
         self._check_decay(g)
         set_number(self, "q0", low=0, high=1)
-        set_number(self, "heading")
-        set_number(self, "horizon", low=0, low_open=True)
-        set_number(self, "dt", low=0, low_open=True, high=self.horizon)
-        set_number(self, "trail_length", low=0, integer=True)
-        set_number(self, "render_size", low=16, integer=True)
-        if self.start != "random":
+        set_number(self, "heading", **MAGNITUDE)
+        set_time_steps(self)
+        set_number(self, "trail_length", low=0, high=MAX_STEPS, integer=True)
+        set_number(self, "render_size", low=16, high=MAX_RENDER_SIZE, integer=True)
+        if not is_name(self.start, "random"):
             (x_lo, x_hi), (y_lo, y_hi) = g.bounds
             s = check_pair("start", self.start)
             if not (x_lo <= s[0] <= x_hi and y_lo <= s[1] <= y_hi):
@@ -115,14 +134,15 @@ class CoverageConfig:
             raise ValueError(f"config key 'target_kwargs' must be a dict, got {self.target_kwargs!r}")
         if isinstance(self.target, str):
             check_choice("target", self.target, set(TARGETS))
-        # Build the target once now so a bad array or bad generator kwargs fail at construction.
-        try:
-            make_target(self.target, g, np.random.default_rng(0), **self.target_kwargs)
-        except TypeError as e:
-            raise ValueError(f"config key 'target_kwargs' does not fit target {self.target!r}: {e}") from None
+            # Draw the target once now so bad generator kwargs fail at construction.
+            try:
+                make_target(self.target, g, np.random.default_rng(0), **self.target_kwargs)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"config key 'target_kwargs' does not fit target {self.target!r}: {e}") from None
+        else:
+            make_target(self.target, g)
         self._check_field(g)
-        if not isinstance(self.terminate_at_target, bool):
-            raise ValueError(f"config key 'terminate_at_target' must be a bool, got {self.terminate_at_target!r}")
+        object.__setattr__(self, "terminate_at_target", check_bool("terminate_at_target", self.terminate_at_target))
 
     def _check_decay(self, g: Grid) -> None:
         if not isinstance(self.Q_kwargs, dict):
@@ -131,10 +151,10 @@ class CoverageConfig:
             check_choice("Q", self.Q, set(DECAYS))
             try:
                 make_decay(self.Q, g, np.random.default_rng(0), **self.Q_kwargs)
-            except TypeError as e:
+            except (TypeError, ValueError) as e:
                 raise ValueError(f"config key 'Q_kwargs' does not fit Q {self.Q!r}: {e}") from None
         elif np.ndim(self.Q) == 0 and not isinstance(self.Q, np.ndarray):
-            set_number(self, "Q", low=0)
+            set_number(self, "Q", low=0, high=MAX_SCALE)
         else:
             Q = make_decay(self.Q, g)
             Q.setflags(write=False)
@@ -143,8 +163,10 @@ class CoverageConfig:
     def _check_field(self, g: Grid) -> None:
         if self.field is not None:
             check_choice("field", self.field, set(FIELDS))
-            if not self.q0 > 0:
-                raise ValueError(f"config key 'q0' must be > 0 with a field (prior variance 1/q0 - 1), got {self.q0!r}")
+            if not self.q0 >= MIN_Q0_FIELD:
+                raise ValueError(
+                    f"config key 'q0' must be >= {MIN_Q0_FIELD:.3g} with a field (prior variance 1/q0 - 1 at most "
+                    f"{MAX_SCALE:g}), got {self.q0!r}")
         if not isinstance(self.field_kwargs, dict):
             raise ValueError(f"config key 'field_kwargs' must be a dict, got {self.field_kwargs!r}")
         if self.correlation is not None:
@@ -159,10 +181,7 @@ class CoverageConfig:
                 )
         from ...field.kernels import check_kernel
 
-        try:
-            ell, nu = check_kernel(self.length_scale, self.nu)
-        except ValueError as e:
-            raise ValueError(f"config key 'length_scale'/'nu': {e}") from None
+        ell, nu = check_kernel(self.length_scale, self.nu)
         object.__setattr__(self, "length_scale", ell)
         object.__setattr__(self, "nu", nu)
         if self.split is not None:

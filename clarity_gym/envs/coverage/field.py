@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from ...clarity import variance_from_clarity
-from ...config import check_number
+from ...config import SCALE, check_bool, check_number
 from ...field.kalman import estimate_step, measure, split_parameters
 from ...field.noise import seed_streams, stream_bytes, stream_normals
 from ...sensing import ConstantNoise, DiskFootprint
@@ -48,7 +48,7 @@ def _variance_option(kw: dict):
     """``field_kwargs['variance']`` popped from ``kw`` and checked (``None``: the prior variance)."""
     v = kw.pop("variance", None)
     if v is not None:
-        check_number("field_kwargs['variance']", v, low=0, low_open=True)
+        check_number("field_kwargs['variance']", v, **SCALE)
     return v
 
 
@@ -151,9 +151,18 @@ class DataFieldTruth:
 
             source = load_field_data(source, key=kw.pop("key"))
         self.variance = _variance_option(kw)
+        if kw.get("data_dt") is not None:
+            kw["data_dt"] = check_number("field_kwargs['data_dt']", kw["data_dt"], **SCALE)
+        if "normalise" in kw:
+            kw["normalise"] = check_bool("field_kwargs['normalise']", kw["normalise"])
         self.normalise = kw.get("normalise", True)
-        self.truth = DataTruth(source, cfg.grid, cfg.dt, cfg.horizon, variance=1.0, **kw)
-        self.range = self.truth.start_range(cfg.split)
+        try:
+            self.truth = DataTruth(source, cfg.grid, cfg.dt, cfg.horizon, variance=1.0, **kw)
+            self.range = self.truth.start_range(cfg.split)
+        except ValueError as e:
+            if "field_kwargs" in str(e):
+                raise
+            raise ValueError(f"config key 'field_kwargs' of field 'data': {e}") from None
 
     def scale(self, cfg) -> float:
         """The normalised record's standard deviation (1 for raw units)."""

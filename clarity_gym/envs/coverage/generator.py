@@ -8,9 +8,36 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...config import MAX_SCALE, MIN_SCALE, check_number, check_pair
 from ...grid import Grid
 
 __all__ = ["strips", "uniform", "random_blobs", "hotspots", "TARGETS", "DECAYS", "make_target", "make_decay"]
+
+#: The most bumps a random map may draw.
+MAX_BUMPS = 1000
+
+
+def _interval(name: str, value, *, low, high, integer=False) -> tuple:
+    """``value`` as a pair ``lo <= hi`` within ``[low, high]`` (integers with ``integer``); ``ValueError``
+    naming ``name`` else."""
+    lo, hi = check_pair(name, value, low=low, high=high)
+    if integer:
+        lo, hi = (check_number(name, v, integer=True) for v in (lo, hi))
+        lo, hi = int(lo), int(hi)
+    if hi < lo:
+        raise ValueError(f"config key {name!r} must be a (low, high) pair with low <= high, got {value!r}")
+    return lo, hi
+
+
+def _numbers(name: str, value) -> np.ndarray:
+    """``value`` as a 1-D float64 array of finite numbers; ``ValueError`` naming ``name`` else."""
+    try:
+        items = None if isinstance(value, str) else [check_number(name, v) for v in value]
+    except (TypeError, ValueError):
+        items = None
+    if items is None:
+        raise ValueError(f"config key {name!r} must be a sequence of finite numbers, got {value!r}")
+    return np.asarray(items, dtype=np.float64)
 
 
 def strips(grid: Grid, rng=None, levels=(0.8, 0.5, 0.2), edges=(0.3, 0.7)) -> np.ndarray:
@@ -18,8 +45,7 @@ def strips(grid: Grid, rng=None, levels=(0.8, 0.5, 0.2), edges=(0.3, 0.7)) -> np
 
     Default: ``q_T = 0.8`` for ``x < 0.3``, ``0.5`` for ``0.3 <= x < 0.7``, ``0.2`` for ``x >= 0.7``.
     """
-    levels = np.asarray(levels, dtype=np.float64)
-    edges = np.asarray(edges, dtype=np.float64)
+    levels, edges = _numbers("levels", levels), _numbers("edges", edges)
     if levels.ndim != 1 or edges.ndim != 1 or len(levels) != len(edges) + 1:
         raise ValueError(f"strips needs len(levels) == len(edges) + 1, got levels={levels!r}, edges={edges!r}")
     if np.any(np.diff(edges) <= 0):
@@ -31,7 +57,7 @@ def strips(grid: Grid, rng=None, levels=(0.8, 0.5, 0.2), edges=(0.3, 0.7)) -> np
 
 def uniform(grid: Grid, rng=None, level=0.5) -> np.ndarray:
     """The same target ``level`` everywhere."""
-    return np.full(grid.shape, float(level))
+    return np.full(grid.shape, float(check_number("level", level, low=0, high=1)))
 
 
 def random_blobs(grid: Grid, rng=None, n_blobs=(2, 5), low=0.0, high=0.8, width=(0.08, 0.25), base=0.05) -> np.ndarray:
@@ -39,11 +65,15 @@ def random_blobs(grid: Grid, rng=None, n_blobs=(2, 5), low=0.0, high=0.8, width=
 
     ``n_blobs`` is an inclusive range; widths (std, in domain units of x) are drawn from ``width``.
     """
+    n_blobs = _interval("n_blobs", n_blobs, low=0, high=MAX_BUMPS, integer=True)
+    low, high = _interval("low/high", (low, high), low=0, high=1)
+    width = _interval("width", width, low=MIN_SCALE, high=MAX_SCALE)
+    base = check_number("base", base, low=0, high=1)
     rng = np.random.default_rng(rng)
     k = int(rng.integers(n_blobs[0], n_blobs[1] + 1))
     c = grid.centers()
     lo, hi = grid.low, grid.high
-    q = np.full(grid.shape, float(base))
+    q = np.full(grid.shape, base)
     for _ in range(k):
         mu = rng.uniform(lo, hi)
         sd = rng.uniform(*width) * (hi[0] - lo[0])
@@ -58,8 +88,11 @@ TARGETS = {"strips": strips, "uniform": uniform, "random": random_blobs}
 def _map_array(key: str, kinds: str, names, spec, grid: Grid) -> np.ndarray:
     """``spec`` as a float64 map of ``grid.shape``; ``ValueError`` naming ``key`` for a non-real array or
     another shape."""
-    arr = np.asarray(spec)
-    if arr.dtype.kind not in "biuf":
+    try:
+        arr = np.asarray(spec)
+    except ValueError:  # a ragged nested list
+        raise ValueError(f"config key {key!r} must be {kinds} {sorted(names)} or a real array, got {spec!r}") from None
+    if arr.dtype.kind not in "iuf":
         raise ValueError(f"config key {key!r} must be {kinds} {sorted(names)} or a real array, got an array of {arr.dtype}")
     out = arr.astype(np.float64)
     if out.shape != grid.shape:
@@ -84,6 +117,10 @@ def hotspots(grid: Grid, rng=None, base=0.02, peak=(0.5, 1.5), n_spots=(1, 3), w
     """A random decay map: ``base`` everywhere plus ``n_spots`` (inclusive range) Gaussian bumps whose
     peaks are drawn from ``peak`` and widths (std, in domain units of x) from ``width``: fast-changing
     regions on a slowly changing background (the largest bump wins where they overlap)."""
+    base = check_number("base", base, low=0, high=MAX_SCALE)
+    peak = _interval("peak", peak, low=0, high=MAX_SCALE)
+    n_spots = _interval("n_spots", n_spots, low=0, high=MAX_BUMPS, integer=True)
+    width = _interval("width", width, low=MIN_SCALE, high=MAX_SCALE)
     rng = np.random.default_rng(rng)
     k = int(rng.integers(n_spots[0], n_spots[1] + 1))
     c = grid.centers()
@@ -94,7 +131,7 @@ def hotspots(grid: Grid, rng=None, base=0.02, peak=(0.5, 1.5), n_spots=(1, 3), w
         sd = rng.uniform(*width) * (hi[0] - lo[0])
         top = rng.uniform(*peak)
         bump = np.maximum(bump, top * np.exp(-0.5 * ((c - mu) ** 2).sum(-1) / sd**2))
-    return float(base) + bump
+    return base + bump
 
 
 DECAYS = {"hotspots": hotspots}
@@ -111,6 +148,7 @@ def make_decay(spec, grid: Grid, rng=None, **kwargs):
         return spec
     else:
         Q = _map_array("Q", "a number, a name in", DECAYS, spec, grid)
-    if not np.all(np.isfinite(Q)) or np.any(Q < 0):
-        raise ValueError(f"config key 'Q' map must be finite and >= 0, got values in [{np.min(Q)!r}, {np.max(Q)!r}]")
+    if not np.all((Q >= 0) & (Q <= MAX_SCALE)):
+        raise ValueError(
+            f"config key 'Q' map must lie in [0, {MAX_SCALE:g}], got values in [{np.min(Q)!r}, {np.max(Q)!r}]")
     return Q

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from ...clarity import variance_from_clarity
-from ...config import check_choice, check_pair, set_number
+from ...config import MAX_RENDER_SIZE, MAX_SCALE, MAX_STEPS, SCALE, check_bool, check_choice, check_pair, is_name, set_number, set_time_steps
 from ...dynamics import PlanarQuadrotor
 from ...sensing import AltitudeNoise
 from .observations import OBS_TYPES
@@ -80,20 +80,20 @@ class LandingConfig:
 
     def __post_init__(self):
         for key in ("mass", "inertia", "arm", "gravity"):
-            set_number(self, key, low=0, low_open=True)
+            set_number(self, key, **SCALE)
         if self.max_rotor_thrust is not None:
-            set_number(self, "max_rotor_thrust", low=0, low_open=True)
+            set_number(self, "max_rotor_thrust", **SCALE)
         try:
             self.make_dynamics()
         except ValueError as e:
-            raise ValueError(f"config key 'max_rotor_thrust': {e}") from None
-        set_number(self, "x_limit", low=0, low_open=True)
-        set_number(self, "ceiling", low=0, low_open=True)
-        set_number(self, "max_speed", low=0, low_open=True)
+            raise ValueError(f"config keys 'max_rotor_thrust'/'mass'/'gravity': {e}") from None
+        set_number(self, "x_limit", **SCALE)
+        set_number(self, "ceiling", **SCALE)
+        set_number(self, "max_speed", **SCALE)
         set_number(self, "max_pitch", low=0, low_open=True, high=math.pi)
-        set_number(self, "max_pitch_rate", low=0, low_open=True)
-        set_number(self, "landing_altitude", low=0, low_open=True)
-        set_number(self, "max_touchdown_speed", low=0, low_open=True)
+        set_number(self, "max_pitch_rate", **SCALE)
+        set_number(self, "landing_altitude", **SCALE)
+        set_number(self, "max_touchdown_speed", **SCALE)
         s = check_pair("start", self.start)
         if not (abs(s[0]) <= self.x_limit and self.landing_altitude < s[1] <= self.ceiling):
             raise ValueError(
@@ -103,26 +103,23 @@ class LandingConfig:
         v = check_pair("start_velocity", self.start_velocity, low=-self.max_speed, high=self.max_speed)
         object.__setattr__(self, "start_velocity", v)
         set_number(self, "start_pitch", low=-self.max_pitch, high=self.max_pitch)
-        if self.site != "random":
-            set_number(self, "site", low=-self.x_limit, high=self.x_limit)
-        set_number(self, "site_prior", low=-self.x_limit, high=self.x_limit)
+        if not is_name(self.site, "random"):
+            _set_within_x_limit(self, "site")
+        _set_within_x_limit(self, "site_prior")
         set_number(self, "q0", low=0, high=1, low_open=True, high_open=True)
-        if not isinstance(self.site_drift, bool):
-            raise ValueError(f"config key 'site_drift' must be a bool, got {self.site_drift!r}")
-        set_number(self, "C", low=0)
-        set_number(self, "R0", low=0, low_open=True)
-        set_number(self, "R1", low=0)
-        set_number(self, "Q", low=0)
-        set_number(self, "horizon", low=0, low_open=True)
-        set_number(self, "dt", low=0, low_open=True, high=self.horizon)
+        object.__setattr__(self, "site_drift", check_bool("site_drift", self.site_drift))
+        set_number(self, "C", low=0, high=MAX_SCALE)
+        set_number(self, "R0", **SCALE)
+        set_number(self, "R1", low=0, high=MAX_SCALE)
+        set_number(self, "Q", low=0, high=MAX_SCALE)
+        set_time_steps(self)
         for key in ("landing_bonus", "speed_cost", "time_cost", "safety_cost", "crash_cost", "tracking_cost"):
-            set_number(self, key, low=0)
-        set_number(self, "error_scale", low=0, low_open=True)
-        if self.tracking_altitude != math.inf:
-            set_number(self, "tracking_altitude", low=0)
+            set_number(self, key, low=0, high=MAX_SCALE)
+        set_number(self, "error_scale", **SCALE)
+        set_number(self, "tracking_altitude", low=0, high=MAX_SCALE, allow_inf=True)
         check_choice("obs_type", self.obs_type, set(OBS_TYPES))
-        set_number(self, "trail_length", low=0, integer=True)
-        set_number(self, "render_size", low=16, integer=True)
+        set_number(self, "trail_length", low=0, high=MAX_STEPS, integer=True)
+        set_number(self, "render_size", low=16, high=MAX_RENDER_SIZE, integer=True)
 
     @property
     def n_steps(self) -> int:
@@ -139,3 +136,11 @@ class LandingConfig:
     def make_noise(self) -> AltitudeNoise:
         """``R(x) = R0 + R1 max(x2, 0)^2``."""
         return AltitudeNoise(self.R0, self.R1, index=1)
+
+
+def _set_within_x_limit(config, key: str) -> None:
+    """Check a horizontal position ``key`` against ``|x| <= x_limit``, naming both keys."""
+    try:
+        set_number(config, key, low=-config.x_limit, high=config.x_limit)
+    except ValueError as e:
+        raise ValueError(f"{e} (x_limit = {config.x_limit!r})") from None

@@ -8,7 +8,10 @@ from dataclasses import dataclass
 from typing import Any
 
 
-from ...config import SPLITS, check_choice, check_pair, set_number, split_seed
+from ...config import (
+    MAGNITUDE, MAX_RENDER_SIZE, MAX_SCALE, SCALE, SPLITS, check_choice, check_pair, is_name, set_number, set_time_steps,
+    split_seed,
+)
 from ...dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
 from ...sensing import ConstantNoise, RegionSensor
 
@@ -18,6 +21,9 @@ __all__ = ["RESET_KEYS", "SPACE_KEYS", "SPLITS", "PerceiveConfig", "split_seed"]
 SPACE_KEYS = frozenset({"bounds", "dynamics", "horizon"})
 #: Keys used only by ``reset`` (the start): they may differ between the envs of one batch.
 RESET_KEYS = frozenset({"start", "heading", "q0", "q0_range", "split"})
+#: The most sensor samples per step (``rate_samples``).
+MAX_RATE_SAMPLES = 1024
+
 @dataclass(frozen=True)
 class PerceiveConfig:
     """Every parameter of the perceivability task. Defaults: the paper's Fig. 3 (SPEC section 3)."""
@@ -49,27 +55,27 @@ class PerceiveConfig:
     render_size: int = 400
 
     def __post_init__(self):
-        b = tuple(check_pair(f"bounds[{i}]", p) for i, p in enumerate(_pairs("bounds", self.bounds)))
+        b = tuple(check_pair(f"bounds[{i}]", p, **MAGNITUDE) for i, p in enumerate(_pairs("bounds", self.bounds)))
         if any(hi <= lo for lo, hi in b):
             raise ValueError(f"config key 'bounds' needs low < high on both axes, got {self.bounds!r}")
         object.__setattr__(self, "bounds", b)
         check_choice("dynamics", self.dynamics, {"single_integrator", "dubins"})
         check_choice("reward", self.reward, {"gain", "terminal"})
-        set_number(self, "max_speed", low=0, low_open=True)
-        set_number(self, "max_turn_rate", low=0, low_open=True)
-        if self.heading != "random":
-            set_number(self, "heading")
-        lo, hi = check_pair("region_low", self.region_low), check_pair("region_high", self.region_high)
+        set_number(self, "max_speed", **SCALE)
+        set_number(self, "max_turn_rate", **SCALE)
+        if not is_name(self.heading, "random"):
+            set_number(self, "heading", **MAGNITUDE)
+        lo, hi = check_pair("region_low", self.region_low, **MAGNITUDE), check_pair("region_high", self.region_high, **MAGNITUDE)
         if not all(h > l for l, h in zip(lo, hi)):
             raise ValueError(f"config keys 'region_low'/'region_high' need low < high, got {self.region_low!r}, {self.region_high!r}")
         object.__setattr__(self, "region_low", lo)
         object.__setattr__(self, "region_high", hi)
-        set_number(self, "C", low=0)
-        set_number(self, "R", low=0, low_open=True)
-        set_number(self, "Q", low=0)
-        set_number(self, "current_shear")
-        set_number(self, "current_wy")
-        if self.q0 != "random":
+        set_number(self, "C", low=0, high=MAX_SCALE)
+        set_number(self, "R", **SCALE)
+        set_number(self, "Q", low=0, high=MAX_SCALE)
+        set_number(self, "current_shear", **MAGNITUDE)
+        set_number(self, "current_wy", **MAGNITUDE)
+        if not is_name(self.q0, "random"):
             set_number(self, "q0", low=0, high=1)
         q_lo, q_hi = check_pair("q0_range", self.q0_range, low=0, high=1)
         if q_hi < q_lo:
@@ -77,12 +83,11 @@ class PerceiveConfig:
         object.__setattr__(self, "q0_range", (q_lo, q_hi))
         if self.split is not None:
             check_choice("split", self.split, set(SPLITS))
-        set_number(self, "horizon", low=0, low_open=True)
-        set_number(self, "dt", low=0, low_open=True, high=self.horizon)
-        set_number(self, "rate_samples", low=1, integer=True)
+        set_time_steps(self)
+        set_number(self, "rate_samples", low=1, high=MAX_RATE_SAMPLES, integer=True)
         set_number(self, "q_star", low=0, high=1)
-        set_number(self, "render_size", low=16, integer=True)
-        if self.start != "random":
+        set_number(self, "render_size", low=16, high=MAX_RENDER_SIZE, integer=True)
+        if not is_name(self.start, "random"):
             s = check_pair("start", self.start)
             (x_lo, x_hi), (y_lo, y_hi) = b
             if not (x_lo <= s[0] <= x_hi and y_lo <= s[1] <= y_hi):

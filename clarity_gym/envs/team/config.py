@@ -3,15 +3,19 @@ robot, plus the team's own (robot count, map sharing, separation)."""
 
 from __future__ import annotations
 
-import math
 import numbers
 from dataclasses import dataclass, replace
 from typing import Any
 
-from ...config import check_choice, check_number, check_pair
-from ..coverage.config import RESET_KEYS, SPACE_KEYS, CoverageConfig
+import numpy as np
 
-__all__ = ["PER_ROBOT_KEYS", "RESET_KEYS", "SHARING", "SPACE_KEYS", "TeamConfig"]
+from ...config import MAX_SCALE, SCALE, check_bool, check_choice, check_number, check_pair
+from ..coverage.config import RESET_KEYS, SPACE_KEYS, CoverageConfig, check_grid
+
+__all__ = ["MAX_ROBOTS", "PER_ROBOT_KEYS", "RESET_KEYS", "SHARING", "SPACE_KEYS", "TeamConfig"]
+
+#: The largest team (``n_robots``).
+MAX_ROBOTS = 1024
 
 #: Keys that may be one value for the whole team or a sequence of ``n_robots`` values.
 PER_ROBOT_KEYS = ("max_speed", "footprint_radius", "R")
@@ -59,13 +63,14 @@ class TeamConfig(CoverageConfig):
 
     def __post_init__(self):
         n = self.n_robots
-        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
-            raise ValueError(f"config key 'n_robots' must be an integer >= 1, got {n!r}")
-        object.__setattr__(self, "n_robots", n := int(n))
+        if not isinstance(n, numbers.Integral):
+            n = None  # a float or a string is not a team size, even 4.0
+        object.__setattr__(self, "n_robots", n := int(check_number("n_robots", n, low=1, high=MAX_ROBOTS, integer=True)))
+        values = {key: _per_robot(key, getattr(self, key), n) for key in PER_ROBOT_KEYS}
+        object.__setattr__(self, "_values", values)
         for key in PER_ROBOT_KEYS:  # a number stays a number (so n_robots may change); a list becomes a tuple
             value = getattr(self, key)
-            values = _per_robot(key, value, n)
-            object.__setattr__(self, key, value if _is_number(value) else values)
+            object.__setattr__(self, key, values[key][0] if _is_number(value) else values[key])
         check_choice("sharing", self.sharing, set(SHARING))
         if self.correlation is not None:
             raise ValueError(
@@ -75,30 +80,28 @@ class TeamConfig(CoverageConfig):
             raise ValueError(
                 f"config key 'field' {self.field!r} needs sharing='global' (one shared estimate), got sharing={self.sharing!r}"
             )
-        r = self.comm_radius
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 0:
-            raise ValueError(f"config key 'comm_radius' must be a number >= 0 (inf allowed), got {r!r}")
+        object.__setattr__(self, "comm_radius", check_number("comm_radius", self.comm_radius, low=0, high=MAX_SCALE, allow_inf=True))
         if self.min_separation is not None:
-            check_number("min_separation", self.min_separation, low=0, low_open=True)
-        if not isinstance(self.terminate_on_collision, bool):
-            raise ValueError(f"config key 'terminate_on_collision' must be a bool, got {self.terminate_on_collision!r}")
-        # The shared keys through the coverage task's checks, once per distinct robot (start aside).
+            object.__setattr__(self, "min_separation", check_number("min_separation", self.min_separation, **SCALE))
+        object.__setattr__(self, "terminate_on_collision", check_bool("terminate_on_collision", self.terminate_on_collision))
+        # The shared keys through the coverage task's checks, once per distinct robot (start aside); the team
+        # keeps the first view's normalised values, so it reads them exactly as a single robot's env does.
+        keys = [self._robot_key(i) for i in range(n)]
         views: dict = {}
-        for i in range(n):
-            key = self._robot_key(i)
+        for i, key in enumerate(keys):
             if key not in views:
                 views[key] = self._make_view(i)
         object.__setattr__(self, "_views", views)
         first = next(iter(views.values()))
-        object.__setattr__(self, "grid_shape", first.grid_shape)
-        object.__setattr__(self, "bounds", first.bounds)
+        for f in _SHARED:
+            object.__setattr__(self, f, getattr(first, f))
+        check_grid(first.grid, n if self.sharing == "range" else 1)
         starts = self._starts()
         if not isinstance(self.start, str):
             object.__setattr__(self, "start", starts)
         object.__setattr__(self, "_start_positions", starts)
         robots = tuple(
-            views[self._robot_key(i)] if starts == "random" else replace(views[self._robot_key(i)], start=starts[i])
-            for i in range(n)
+            views[keys[i]] if starts == "random" else replace(views[keys[i]], start=starts[i]) for i in range(n)
         )
         object.__setattr__(self, "_robots", robots)
 
@@ -124,7 +127,7 @@ class TeamConfig(CoverageConfig):
         """The ``n_robots`` values of a per-robot key (``max_speed``, ``footprint_radius``, ``R``)."""
         if key not in PER_ROBOT_KEYS:
             raise ValueError(f"per-robot keys are {list(PER_ROBOT_KEYS)}, got {key!r}")
-        return _per_robot(key, getattr(self, key), self.n_robots)
+        return self._values[key]
 
     @property
     def robot_starts(self):
@@ -132,12 +135,12 @@ class TeamConfig(CoverageConfig):
         return self._start_positions
 
     def _robot_key(self, i: int) -> tuple:
-        return tuple(self.robot_values(k)[i] for k in PER_ROBOT_KEYS)
+        return tuple(self._values[k][i] for k in PER_ROBOT_KEYS)
 
     def _make_view(self, i: int) -> CoverageConfig:
         """Robot ``i``'s ``CoverageConfig`` with a random start (the start is set per robot)."""
-        own = {k: self.robot_values(k)[i] for k in PER_ROBOT_KEYS}
-        shared = {f: getattr(self, f) for f in CoverageConfig.__dataclass_fields__ if f not in own and f != "start"}
+        own = {k: self._values[k][i] for k in PER_ROBOT_KEYS}
+        shared = {f: getattr(self, f) for f in _SHARED}
         try:
             return CoverageConfig(**shared, **own, start="random")
         except ValueError as e:
@@ -180,18 +183,21 @@ def _one_per_robot(key: str, value, n: int, what: str) -> tuple:
 
 
 def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+    """A real scalar (Python or numpy, not a bool): one value for the whole team."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
 def _per_robot(key: str, value, n: int) -> tuple:
-    """``value`` (a number or ``n`` numbers) as a tuple of ``n`` numbers (checked by the coverage config)."""
+    """``value`` (a number or ``n`` numbers) as a tuple of ``n`` plain numbers, each a finite real number
+    (:func:`~clarity_gym.config.check_number`; its range is checked by the coverage config)."""
     if _is_number(value):
-        return (value,) * n
-    out = []
-    for v in _one_per_robot(key, value, n, f"a number or {n} numbers (one per robot)"):
-        if hasattr(v, "item") and getattr(v, "ndim", 1) == 0:
-            v = v.item()
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ValueError(f"config key {key!r} must hold finite numbers, got {value!r}")
-        out.append(v)
-    return tuple(out)
+        return (check_number(key, value),) * n
+    items = _one_per_robot(key, value, n, f"a number or {n} numbers (one per robot)")
+    try:
+        return tuple(check_number(key, v.item() if isinstance(v, np.ndarray) and v.ndim == 0 else v) for v in items)
+    except ValueError:
+        raise ValueError(f"config key {key!r} must hold finite numbers, got {value!r}") from None
+
+
+#: The coverage keys every robot of a team shares (all but the per-robot keys and the start).
+_SHARED = tuple(f for f in CoverageConfig.__dataclass_fields__ if f not in PER_ROBOT_KEYS and f != "start")
