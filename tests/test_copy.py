@@ -4,6 +4,7 @@ bit-identically to the original under the same actions (observations, rewards, f
 across an episode end; envs shipped to spawned workers do too."""
 
 import copy
+import dataclasses
 import functools
 import pickle
 
@@ -47,7 +48,7 @@ def small(env_id: str, **kw) -> dict:
     out = {"horizon": EPISODE * cfg.dt}
     if hasattr(cfg, "grid_shape"):
         out["grid_shape"] = (10, 10)
-    if hasattr(cfg, "n_robots"):
+    if "n_robots" in {f.name for f in dataclasses.fields(cfg)}:
         out["n_robots"] = 2
     return {**out, **kw}
 

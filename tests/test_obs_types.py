@@ -59,7 +59,7 @@ def test_ego_passes_both_env_checkers_without_warnings(env_id):
 
 def _state(model, x, q, qt):
     B = len(x)
-    return CoverageState(np.asarray(x, float), q, qt, np.zeros(B, np.int64), np.zeros(B))
+    return CoverageState(np.asarray(x, float)[:, None], q, qt, np.zeros(B, np.int64), np.zeros(B))  # one robot
 
 
 def test_ego_values_match_the_maps():

@@ -36,9 +36,9 @@ def test_single_env_records_what_is_asked():
     assert (ep.seed, ep.steps, ep.terminated, ep.truncated) == (3, 7, False, False)
     assert {"mean_error", "mean_deficit", "fraction_at_target", "t"} <= set(ep.info)
     assert all(len(v) == 8 for v in ep.info.values()) and ep.info["t"][0] == 0.0
-    assert ep.states.shape == (8, 2) and len(ep.observations) == 8 and len(seen) == 7
+    assert ep.states.shape == (8, 1, 2) and len(ep.observations) == 8 and len(seen) == 7  # (steps, robots, n)
     np.testing.assert_array_equal(ep.states[-1], env.unwrapped.state.x[0])
-    np.testing.assert_array_equal(ep.observations[-1]["state"], ep.states[-1].astype(np.float32))
+    np.testing.assert_array_equal(ep.observations[-1]["state"], ep.states[-1, 0].astype(np.float32))
     assert ep.rewards.shape == (7,) and ep.predict_ns.shape == (7,) and ep.returns[0] == 0.0
     assert ep.episode_return == pytest.approx(ep.info["mean_deficit"][0] - ep.info["mean_deficit"][-1])
     # the recurrent state is passed back; episode_start marks the first step only

@@ -78,7 +78,7 @@ def test_one_robot_is_the_coverage_env_step_for_step(kwargs):
         same(o1, o2)
         assert (r1, te1, tr1) == (r2, te2, tr2)
         assert {k: i1[k] for k in i2} == i2
-        np.testing.assert_array_equal(team.unwrapped.state.x[0, 0], single.unwrapped.state.x[0])
+        np.testing.assert_array_equal(team.unwrapped.state.x, single.unwrapped.state.x)  # one layout: (B, N, n)
 
 
 def test_two_robots_on_one_spot_are_one_robot_at_twice_the_rate():

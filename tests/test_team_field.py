@@ -84,7 +84,7 @@ def test_two_robots_on_one_spot_measure_like_one_robot_of_twice_the_rate():
     noise_rng = np.random.default_rng(9)
     replay = copy.deepcopy(noise_rng)
     s1, *_ = model.step(s0, np.zeros((1, 2, 2)), [noise_rng])
-    sensor, dt = model.groups[0][0].sensor, model.config.dt
+    sensor, dt = model.sensor, model.config.dt
     x = s0.x[0, :1]
     r, c, pts = sensor_windows(model.grid, sensor.reach, x[:, :2])
     win = (r[0][:, None], c[0][None, :])

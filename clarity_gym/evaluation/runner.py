@@ -32,7 +32,7 @@ class Episode:
     final_info: dict  #: the ``info`` of the last step (a vector env: this sub-env's entries)
     predict_ns: np.ndarray  #: ``(steps,)`` time of each step's ``predict`` call (a vector env: the batch's)
     wall_time: float  #: seconds (a vector env: the batch's, divided by the number of sub-envs)
-    states: np.ndarray | None = None  #: ``env.unwrapped.state.x`` rows (the robot state) when asked
+    states: np.ndarray | None = None  #: ``env.unwrapped.state.x`` rows (the robot state; coverage: ``(N, n)``) when asked
     observations: list | None = None  #: copies of the observations when asked
 
     @property

@@ -197,6 +197,29 @@ class CoverageConfig:
 
             make_truth(self)  # a bad field_kwargs or data array fails here, at construction
 
+    # -- the robot axis: one robot (a team config overrides these with its own keys) ---------------
+    #: Robots on the map; their map sharing rule, link radius and separation (a team's keys).
+    n_robots = 1
+    sharing = "global"
+    comm_radius = 0.0
+    min_separation = None
+    terminate_on_collision = False
+    #: Whether the env reports the robots' own terms (``sensing_gain``, ``collisions``): a team's do.
+    ROBOT_INFO = False
+
+    def robot_values(self, key: str) -> tuple:
+        """The per-robot value of ``key`` (``max_speed``, ``footprint_radius``, ``R``): one robot's."""
+        return (getattr(self, key),)
+
+    @property
+    def robot_starts(self):
+        """``"random"`` or the robots' start positions (one here)."""
+        return self.start if isinstance(self.start, str) else (self.start,)
+
+    def robot_groups(self) -> list:
+        """``[(config, robots), ...]``: robots with equal settings and the config that drives them."""
+        return [(self, (0,))]
+
     @property
     def varying_decay(self) -> bool:
         """Whether ``Q`` is a map or a generator (not one number)."""

@@ -78,8 +78,12 @@ class ClarityCoverageEnv(ModelEnv):
         return CoverageViewer(config.render_size, render_mode, cls.metadata["render_fps"])
 
     @staticmethod
+    def trail_points(state):
+        return state.x[:, 0, :2]
+
+    @staticmethod
     def draw(viewer, model, state, trail):
-        return viewer.draw(model.grid, state.q, state.q_target, state.x, model.config.footprint_radius, trail)
+        return viewer.draw(model.grid, state.q, state.q_target, state.x[0], model.config.footprint_radius, trail)
 
 
 class ClarityCoverageVectorEnv(ModelVectorEnv):

@@ -208,8 +208,7 @@ class FieldPart:
         # A disk sensor of constant noise has one rate in its footprint: with a scalar Q the split is two
         # numbers, taken once (the same values split_parameters gives cell by cell).
         self._split_levels = None
-        groups = getattr(model, "groups", None)  # a team: one sensor per group of equal robots
-        sensors = {model.sensor} if groups is None else {m.sensor for m, _, _ in groups}
+        sensors = set(model.robots.sensors)  # one sensor per group of equal robots
         sensor = sensors.pop() if len(sensors) == 1 else None
         if isinstance(sensor, DiskFootprint) and isinstance(sensor.noise, ConstantNoise) and not cfg.varying_decay:
             x0 = np.zeros((1, 3 if cfg.dynamics == "dubins" else 2))
@@ -259,10 +258,22 @@ class FieldPart:
         if S is not None:
             S[rows] = self.filter.prior(float(cfg.q0), len(rows))[1]
 
-    def step(self, state, q_new, win, gamma, Q, rngs):
-        """``(m, mu, S, q, streams)`` after the step: the truth advanced (from the rows' ``streams``), the
-        estimate updated from measurements of the cells ``win`` with rates ``gamma`` (their noise from
-        ``rngs[i]``); ``q`` is ``q_new`` (independent cells) or the correlated filter's marginal clarity."""
+    def step(self, state, sensed, Q, rngs) -> dict:
+        """The state's field after the step, ``{"m", "mu", "S", "q", "streams"}``: the truth advanced (from
+        the rows' ``streams``), the estimate updated from measurements of the cells the robots sensed
+        (``sensed``: :class:`~clarity_gym.envs.coverage.robots.Sensed`, one robot's window or a team's
+        fused cells; the noise of env ``i`` from ``rngs[i]``); ``q`` is the sensed maps (independent cells)
+        or the correlated filter's marginal clarity."""
+        if rngs is None:
+            raise ValueError("a field draws measurement noise: step(state, action, rngs) needs rngs")
+        if sensed.cells is not None:
+            out = self.step_cells(state, sensed.q, *sensed.cells, Q, rngs)
+        else:
+            out = self._step_window(state, sensed.q, sensed.win, sensed.gamma, Q, rngs)
+        return dict(zip(("m", "mu", "S", "q", "streams"), out))
+
+    def _step_window(self, state, q_new, win, gamma, Q, rngs):
+        """:meth:`step` for one robot per map: the cells of its sensing window ``win`` with rates ``gamma``."""
         cfg = self.model.config
         dt = cfg.dt
         m_mid, m_end, mid_var, streams = self.truth(cfg).advance(

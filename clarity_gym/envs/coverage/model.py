@@ -1,29 +1,34 @@
-"""The coverage task's functional core: :class:`CoverageModel` (``reset`` / ``step`` / ``observe`` over
-a leading batch axis), shared by the single env, the native vector env and the baselines' set-up."""
+"""The coverage task's functional core, one robot or a team: :class:`CoverageModel` (``reset`` / ``step`` /
+``observe`` over a leading batch axis and a robot axis), shared by the single-robot and team envs, their
+native vector envs, the robot-rows vector env, the PettingZoo env and the baselines' set-up."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 from gymnasium import spaces
 
-from ..._backend import OnDevice
+from ..._backend import OnDevice, to_numpy
 from ...config import split_seed
 from ...grid import update_clarity_map
 from ..base import BatchState
 from .config import RESET_KEYS, CoverageConfig
 from .field import FieldPart, rmse
 from .generator import make_decay, make_target
-from .observations import OBS_TYPES
+from .observations import (OBS_TYPES, DictObservation, _extra_maps, concat_observation_space, observe_robots,
+                           robot_observation_space)
+from .robots import Robots, Sensing, robot_names
 
 __all__ = ["CoverageModel", "CoverageState", "config_groups", "coverage_metrics", "reset_targets"]
 
 
 @dataclass
 class CoverageState(BatchState):
-    """Batched env state: robot states ``x (B, n)``, maps ``(B, nx, ny)``, step counters ``(B,)``.
+    """Batched env state: robot states ``x (B, N, n)`` (``N`` robots, one for the single-robot ids), maps
+    ``(B, nx, ny)`` (``sharing="range"``: one per robot, ``q (B, N, nx, ny)``), step counters ``(B,)``.
 
     numpy arrays, or torch tensors on one device for a model built with ``device=``; ``x`` and
     ``deficit`` are float64, the maps have the model's ``dtype``.
@@ -33,7 +38,8 @@ class CoverageState(BatchState):
     q: np.ndarray
     q_target: np.ndarray
     step: np.ndarray
-    deficit: np.ndarray  #: mean clarity deficit of each map, cached for the reward
+    deficit: np.ndarray  #: mean clarity deficit of each env's (team's) map, cached for the reward
+    collisions: np.ndarray | None = None  #: robot pairs that came too close so far ``(B,)``, with ``ROBOT_INFO``
     Q: np.ndarray | None = None  #: per-env decay maps ``(B, nx, ny)`` when ``Q`` is a generator, else None
     m: np.ndarray | None = None  #: the true field ``(B, nx, ny)`` (the maps' dtype), with a ``field``
     mu: np.ndarray | None = None  #: the filter's estimate of it ``(B, nx, ny)`` (the maps' dtype)
@@ -44,7 +50,12 @@ class CoverageState(BatchState):
 
 
 class CoverageModel(OnDevice):
-    """Pure functions of the coverage task for a config; every array has a leading batch axis ``B``.
+    """Pure functions of the coverage task for a config, one robot or a team; every array has a leading
+    batch axis ``B`` and robot states a robot axis ``N`` (``config.n_robots``).
+
+    Its parts: the robots (:class:`~clarity_gym.envs.coverage.robots.Robots`: per-robot dynamics, control
+    limits, separation), their sensing (:class:`~clarity_gym.envs.coverage.robots.Sensing`: one robot's
+    window, fused rates, range-limited sharing) and the field (:class:`~clarity_gym.envs.coverage.field.FieldPart`).
 
     ``device=None`` (default): numpy arrays. ``device="cpu"``, ``"cuda"``, ... (or a ``torch.device``):
     torch tensors on that device, the same equations through the numpy/torch-agnostic core.
@@ -57,10 +68,13 @@ class CoverageModel(OnDevice):
         self.device, self.dtype = _backend_of(device, dtype)
         self._np_dtype = np.dtype(str(self.dtype).split(".")[-1])  #: numpy twin of ``dtype``
         self.grid = config.grid
-        self.dynamics = config.make_dynamics()
-        self.sensor = config.make_sensor()
+        self.n_robots = N = config.n_robots
+        self.robots = Robots(self)
+        self.sensing = Sensing(self)
+        self.state_dim, self.control_dim = self.robots.state_dim, self.robots.control_dim
         self.state_low, self.state_high = self._state_bounds()
         self._pos_low, self._pos_high = self.grid.low, self.grid.high
+        self._cells = self.grid.shape[0] * self.grid.shape[1]
         if config.field is not None and self.device is not None:
             raise ValueError(f"config key 'field' {config.field!r} runs on the numpy backend: use device=None, got device={device!r}")
         self.field = None if config.field is None else FieldPart(self)
@@ -70,16 +84,39 @@ class CoverageModel(OnDevice):
             self._Q = config.Q[None] if self.device is None else self.xp.as_tensor(config.Q[None], dtype=self.dtype, device=self.device)
         elif not isinstance(config.Q, str):
             self._Q = float(config.Q)
-        self._obs_low = self.state_low.astype(np.float32)
-        self._obs_high = self.state_high.astype(np.float32)
+        self._obs_low = np.tile(self.state_low.astype(np.float32), N)
+        self._obs_high = np.tile(self.state_high.astype(np.float32), N)
         if self.xp is not np:
             def t(a, dtype):
                 return self.xp.as_tensor(a, dtype=dtype, device=self.device)
 
-            f64, f32 = self.xp.float64, self.xp.float32
-            self._u_high_t = t(self.dynamics.u_high, f64)
-            self._pos_low_t, self._pos_high_t = t(self._pos_low, f64), t(self._pos_high, f64)
+            f32 = self.xp.float32
             self._obs_low_t, self._obs_high_t = t(self._obs_low, f32), t(self._obs_high, f32)
+        self._ego_model = None
+
+    @property
+    def dynamics(self):
+        """The robots' dynamics (of robot 0's group: all of them for one robot or a homogeneous team)."""
+        return self.robots.groups[0][0]
+
+    @property
+    def sensor(self):
+        """Robot 0's sensor (every robot's in a homogeneous team)."""
+        return self.robots.groups[0][1]
+
+    @property
+    def ego_model(self):
+        """The model whose ego layout every robot's ego view uses: this one for one robot, else that of
+        robot 0 with the team's widest footprint."""
+        if self._ego_model is None:
+            cfg = self.config
+            if cfg.n_robots == 1 and not cfg.ROBOT_INFO and cfg.obs_type == "ego":
+                self._ego_model = self
+            else:
+                radius = max(cfg.robot_values("footprint_radius"))
+                ego = dataclasses.replace(cfg.robot_groups()[0][0], obs_type="ego", footprint_radius=radius)
+                self._ego_model = CoverageModel(ego, device=self.device, dtype=self.dtype)
+        return self._ego_model
 
     def _state_bounds(self):
         lo, hi = self.grid.low, self.grid.high
@@ -89,7 +126,12 @@ class CoverageModel(OnDevice):
 
     # -- spaces ---------------------------------------------------------------------------------
     def action_space(self) -> spaces.Box:
-        return spaces.Box(-1.0, 1.0, (self.dynamics.control_dim,), np.float32)
+        """One robot: ``Box(-1, 1, (m,))``; a team (``ROBOT_INFO``): ``Box(-1, 1, (N, m))``."""
+        shape = (self.n_robots, self.control_dim) if self.config.ROBOT_INFO else (self.control_dim,)
+        return spaces.Box(-1.0, 1.0, shape, np.float32)
+
+    def robot_action_space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, (self.control_dim,), np.float32)
 
     def observation_space(self) -> spaces.Space:
         return OBS_TYPES[self.config.obs_type].space(self)
@@ -107,22 +149,25 @@ class CoverageModel(OnDevice):
         start or target), so a lazy sequence never builds the others.
 
         ``configs`` (optional, one per row) are configs that differ from :attr:`config` only in
-        :data:`RESET_KEYS` (start, heading, target map, q0). Only random starts and random targets
-        are drawn row by row (each from its row's generator, start first, as in :meth:`reset`); targets
-        that need no generator (named ``strips``/``uniform``, or arrays) are built once per config.
+        :data:`RESET_KEYS` (start, heading, target map, q0). Each row draws, from its generator, a random
+        start's ``(N, 2)`` positions, a random target, a drawn decay map, the field's truth and noise
+        stream, in that order; with a ``split``, all of them from a generator seeded by an episode seed
+        of the split's range (:func:`clarity_gym.config.split_seed`). Targets that need no generator
+        (named ``strips``/``uniform``, or arrays) are built once per config.
         """
-        B = len(rngs)
+        B, N = len(rngs), self.n_robots
         configs = [self.config] * B if configs is None else list(configs)
         if len(configs) != B:
             raise ValueError(f"reset_many needs one config per generator, got {len(configs)} for {B}")
         if any(cfg.split is not None for cfg in configs):  # a split row draws its instance from an episode seed
             rngs = [np.random.default_rng(int(split_seed(rngs[i], c.split)[0])) if c.split else rngs[i] for i, c in enumerate(configs)]
-        x = np.zeros((B, self.dynamics.state_dim))
+        x = np.zeros((B, N, self.state_dim))
         shape = (B, *self.grid.shape)
+        maps = (B, N, *self.grid.shape) if self.sensing.mode == "range" else shape
         if self.device is None:
-            q, q_target = np.empty(shape, self._np_dtype), np.empty(shape, self._np_dtype)
+            q, q_target = np.empty(maps, self._np_dtype), np.empty(shape, self._np_dtype)
         else:  # built on the device: only random targets cross from the host
-            q = self.xp.empty(shape, dtype=self.dtype, device=self.device)
+            q = self.xp.empty(maps, dtype=self.dtype, device=self.device)
             q_target = self.xp.empty(shape, dtype=self.dtype, device=self.device)
         cfg0 = self.config
         Q = np.empty(shape) if isinstance(cfg0.Q, str) else None
@@ -132,13 +177,14 @@ class CoverageModel(OnDevice):
         streams = self.field.empty_streams(B) if field else None
         S = self.field.empty_covariance(B) if field and cfg0.correlation else None
         for cfg, rows in config_groups(configs, self.config):
-            if cfg.start == "random":
+            starts = cfg.robot_starts
+            if starts == "random":
                 for i in rows:
-                    x[i, :2] = rngs[i].uniform(self.grid.low, self.grid.high, size=(1, 2))[0]
+                    x[i, :, :2] = rngs[i].uniform(self.grid.low, self.grid.high, size=(N, 2))
             else:
-                x[rows, :2] = cfg.start
+                x[rows, :, :2] = np.asarray(starts)
             if cfg.dynamics == "dubins":
-                x[rows, 2] = cfg.heading
+                x[rows, :, 2] = cfg.heading
             target = reset_targets(cfg, self.grid, rngs, rows)
             at = np.asarray(rows) if self.device is None else self.xp.as_tensor(rows, device=self.device)
             q_target[at] = target if self.device is None else self.xp.as_tensor(target, dtype=self.dtype, device=self.device)
@@ -149,90 +195,126 @@ class CoverageModel(OnDevice):
             if field:
                 self.field.reset_rows(cfg, rngs, rows, m, mu, t0, scale, S, streams)
         steps = np.zeros(B, dtype=np.int64)
+        collisions = steps.copy() if cfg0.ROBOT_INFO else None
         if self.device is not None:
             x = self.xp.as_tensor(x, device=self.device)
             steps = self.xp.as_tensor(steps, device=self.device)
             if Q is not None:
                 Q = self.xp.as_tensor(Q, dtype=self.dtype, device=self.device)
-        deficit = _mean_deficit(q, q_target)
+        deficit = _mean_deficit(self.sensing.team_map(q), q_target)
         deficit = deficit if self.device is None else deficit.double()
         if S is not None:
             q[...] = self.field.filter.clarity(S)
-        return CoverageState(x, q, q_target, steps, deficit, Q, m, mu, t0, scale, S, streams)
+        return CoverageState(x, q, q_target, steps, deficit, collisions, Q, m, mu, t0, scale, S, streams)
 
     def decay(self, state: CoverageState):
         """The decay ``Q`` of every cell: ``state.Q`` (drawn maps), the config's map (broadcast to the batch)
         or its number."""
-        if state.Q is not None:
+        if getattr(state, "Q", None) is not None:
             return state.Q
         if isinstance(self._Q, float):
             return self._Q
-        return self._Q.expand(state.q.shape) if self.device is not None else np.broadcast_to(self._Q, state.q.shape)
+        shape = (len(state.x), *self.grid.shape)
+        return self._Q.expand(shape) if self.device is not None else np.broadcast_to(self._Q, shape)
 
-    def control(self, action: np.ndarray) -> np.ndarray:
-        """Normalised action in ``[-1, 1]^m`` (clipped) to physical control.
-
-        Single integrator: velocity ``max_speed * a``, then limited to speed ``max_speed``. Dubins: turn
-        rate ``max_turn_rate * a``.
-        """
-        if self.device is not None:
-            a = self.xp.as_tensor(action, dtype=self.xp.float64, device=self.device).clamp(-1.0, 1.0)
-            return self.dynamics.clip_control(a * self._u_high_t)
-        a = np.minimum(np.maximum(action, -1.0), 1.0)  # np.clip is slow on tiny arrays
-        return self.dynamics.clip_control(a * self.dynamics.u_high)
+    def control(self, action):
+        """Normalised actions ``(B, *action_space.shape)`` (clipped to ``[-1, 1]``) to physical controls
+        ``(B, N, m)``, robot by robot (:meth:`Robots.control`)."""
+        return self.robots.control(action.reshape(len(action), self.n_robots, self.control_dim))
 
     def step(self, state: CoverageState, action: np.ndarray, rngs=None):
         """Advance every env by one ``dt``; returns ``(state, reward, terminated, truncated, metrics)``.
 
         Reward (eq. clarity_dynamics, summed over cells): ``D_t - D_{t+1}`` with the mean clarity deficit
-        ``D = mean_p max(q_T(p) - q(p), 0)``. The sensor samples at the start of the step and its
-        information rate is held for ``dt`` (exact clarity step); the robot's position is then kept
-        inside the domain. The step draws no noise (``rngs`` is not read).
+        ``D = mean_p max(q_T(p) - q(p), 0)`` of the (team's) map. The robots sense at the start of the step
+        and their information rates are held for ``dt`` (exact clarity step, fused over robots); they then
+        move and are kept inside the domain. With ``ROBOT_INFO`` (a team) ``metrics["sensing_gain"]
+        ["robot_i"]`` is the part of the deficit robot ``i``'s sensing removed this step (beyond pure decay;
+        a cell seen by several robots is shared by their rates) and ``collisions`` the robot pairs closer
+        than ``min_separation`` after the move. Without a ``field`` the step draws no noise (``rngs`` is
+        not read); with one, env ``i``'s measurement noise comes from ``rngs[i]`` and ``metrics["rmse"]``
+        is the estimate's error.
         """
         cfg = self.config
-        x = state.x
         Q = self.decay(state)
-        field = None
-        if self.field is None:
-            q = update_clarity_map(state.q, Q, x, self.sensor, self.grid, cfg.dt)
-        else:
-            q, win, gamma = update_clarity_map(state.q, Q, x, self.sensor, self.grid, cfg.dt, return_rates=True)
-            field = self.field.step(state, q, win, gamma, Q, rngs)
-            q = field[3]
-        x = self.dynamics.step(x, self.control(action), cfg.dt)
+        sensed = self.sensing.sense(state, Q)
+        q, changes = sensed.q, {}
+        if self.field is not None:
+            changes = self.field.step(state, sensed, Q, rngs)
+            q = changes.pop("q")
+        B = len(state.x)
+        x = self.robots.move(state.x, action.reshape(B, self.n_robots, self.control_dim), cfg.dt)
         step = state.step + 1
-        if self.device is None:
-            x[:, :2] = np.minimum(np.maximum(x[:, :2], self._pos_low), self._pos_high)
-            t = step * cfg.dt
-        else:
-            x[:, :2] = x[:, :2].clamp(self._pos_low_t, self._pos_high_t)
-            t = step.double() * cfg.dt
-        metrics = coverage_metrics(q, state.q_target, t)
-        if field is not None:
-            metrics["rmse"] = rmse(field[0], field[1])
+        metrics = coverage_metrics(self.sensing.team_map(q), state.q_target, self._time(step))
+        if self.field is not None and not cfg.ROBOT_INFO:
+            metrics["rmse"] = rmse(changes["m"], changes["mu"])
         deficit = metrics["mean_deficit"]
         reward = state.deficit - deficit
         if cfg.terminate_at_target:
             terminated = metrics["fraction_at_target"] >= 1.0
         else:
             terminated = step < 0  # all False, in the state's namespace
+        collisions = state.collisions
+        if cfg.ROBOT_INFO:
+            hits = self.robots.collisions(x)
+            collisions = collisions + hits
+            if cfg.min_separation is not None and cfg.terminate_on_collision:
+                terminated = terminated | (hits > 0)
+            metrics["collisions"] = hits
+            metrics["collisions_total"] = collisions
+            metrics["sensing_gain"] = {name: sensed.gain[:, i] for i, name in enumerate(robot_names(self.n_robots))}
+            if self.field is not None:
+                metrics["rmse"] = rmse(changes["m"], changes["mu"])
         truncated = step >= cfg.n_steps
-        if field is None:
-            new = CoverageState(x, q, state.q_target, step, deficit, state.Q)
-        else:
-            new = CoverageState(
-                x, q, state.q_target, step, deficit, state.Q, field[0], field[1], state.t0, state.m_scale, field[2], field[4]
-            )
+        new = dataclasses.replace(state, x=x, q=q, step=step, deficit=deficit, collisions=collisions, **changes)
         return new, reward, terminated, truncated, metrics
 
     def observe(self, state: CoverageState) -> dict:
         return OBS_TYPES[self.config.obs_type].observe(self, state)
 
     def metrics(self, state: CoverageState) -> dict:
-        out = coverage_metrics(state.q, state.q_target, self._time(state.step))
+        """The metrics of ``state`` as :meth:`step` reports them (per-step terms zero)."""
+        out = coverage_metrics(self.sensing.team_map(state.q), state.q_target, self._time(state.step))
+        if self.config.ROBOT_INFO:
+            B = len(state.x)
+            out["collisions"] = np.zeros(B, dtype=np.int64)
+            out["collisions_total"] = state.collisions
+            out["sensing_gain"] = {name: np.zeros(B) for name in robot_names(self.n_robots)}
         if state.m is not None:
             out["rmse"] = rmse(state.m, state.mu)
         return out
+
+    def team_map(self, q):
+        """The (team's) clarity map of ``q``: ``q`` itself, or with ``sharing="range"`` the robots' maximum."""
+        return self.sensing.team_map(q)
+
+    def links(self, x):
+        """``(B, N, N)``: robots connected within ``comm_radius`` (:meth:`Robots.links`)."""
+        return self.robots.links(x)
+
+    # -- per-robot views (the PettingZoo env's and the robot-rows vector env's) --------------------
+    def robot_observation_space(self) -> spaces.Dict:
+        return robot_observation_space(self)
+
+    def observe_robots(self, state) -> dict:
+        return observe_robots(self, state)
+
+    def concat_observation_space(self) -> spaces.Dict:
+        return concat_observation_space(self)
+
+    def observe_concat(self, state) -> dict:
+        B = len(state.x)
+        return {k: v.reshape(B, -1) for k, v in observe_robots(self, state).items()}
+
+    def extra_maps(self, state) -> dict:
+        """The ``obs_keys`` maps of every env, ``{key: (B, nx * ny)}`` float32 (C order)."""
+        B = len(state.x)
+        return {k: np.broadcast_to(to_numpy(v), (B, *self.grid.shape)).reshape(B, -1).astype(np.float32)
+                for k, v in _extra_maps(self, state).items()}
+
+    def observe_dict(self, state) -> dict:
+        """The joint ``dict`` observation (the baselines'), whatever ``obs_type`` says."""
+        return DictObservation.observe(self, state)
 
     def _time(self, step):
         """Elapsed time ``step * dt`` (float64)."""

@@ -47,7 +47,7 @@ def _extra_maps(model, state) -> dict:
     for k in model.config.obs_keys:
         if k == "decay":
             Q = model.decay(state)
-            out[k] = Q if getattr(Q, "ndim", 0) else (state.q * 0.0 + Q)
+            out[k] = Q if getattr(Q, "ndim", 0) else (state.q_target * 0.0 + Q)
         else:
             out[k] = state.mu
     return out
@@ -69,10 +69,11 @@ class DictObservation:
     @staticmethod
     def space(model) -> spaces.Dict:
         shape = (model.grid.shape[0] * model.grid.shape[1],)
+        maps = (model.n_robots * shape[0],) if model.sensing.mode == "range" else shape
         return spaces.Dict(
             {
-                "state": spaces.Box(model.state_low.astype(np.float32), model.state_high.astype(np.float32), dtype=np.float32),
-                "clarity": spaces.Box(0.0, 1.0, shape, np.float32),
+                "state": spaces.Box(model._obs_low, model._obs_high, dtype=np.float32),
+                "clarity": spaces.Box(0.0, 1.0, maps, np.float32),
                 "target": spaces.Box(0.0, 1.0, shape, np.float32),
                 **{k: spaces.Box(*OBS_KEYS[k], shape, np.float32) for k in model.config.obs_keys},
             }
@@ -85,12 +86,12 @@ class DictObservation:
         if model.device is not None:
             f32 = model.xp.float32
             return {
-                "state": state.x.to(f32).clamp_(model._obs_low_t, model._obs_high_t),
+                "state": state.x.reshape(B, -1).to(f32).clamp_(model._obs_low_t, model._obs_high_t),
                 "clarity": state.q.reshape(B, -1).to(f32, copy=True),
                 "target": state.q_target.reshape(B, -1).to(f32, copy=True),
                 **extra,
             }
-        x = state.x.astype(np.float32)
+        x = state.x.reshape(B, -1).astype(np.float32)
         # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
         np.minimum(np.maximum(x, model._obs_low, out=x), model._obs_high, out=x)
         return {
@@ -249,5 +250,104 @@ def ego_from_dict(model, observation: dict) -> dict:
     return EgoObservation.observe(model, SimpleNamespace(x=x, q=q, q_target=qt, Q=Q, mu=mu))
 
 
+# ----------------------------------------------------------------------------- per-robot views
+def robot_observation_space(model) -> spaces.Dict:
+    """One robot's observation (the PettingZoo env's and the robot-rows vector env's): ``"ego"``: its ego
+    view (:class:`EgoObservation`) and, in a team, ``others`` (the other robots' scaled offsets);
+    ``"dict"``: its ``state``, the ``others``' states, the map it holds, the target and the ``obs_keys`` maps."""
+    N = model.n_robots
+    lo, hi = model.state_low.astype(np.float32), model.state_high.astype(np.float32)
+    if model.config.obs_type == "ego":
+        parts = dict(EgoObservation.space(model.ego_model).spaces)
+        if N > 1:
+            parts["others"] = spaces.Box(-2.0, 2.0, (2 * (N - 1),), np.float32)
+        return spaces.Dict(parts)
+    cells = (model._cells,)
+    parts = {"state": spaces.Box(lo, hi, dtype=np.float32)}
+    if N > 1:
+        parts["others"] = spaces.Box(np.tile(lo, N - 1), np.tile(hi, N - 1), dtype=np.float32)
+    parts["clarity"] = spaces.Box(0.0, 1.0, cells, np.float32)
+    parts["target"] = spaces.Box(0.0, 1.0, cells, np.float32)
+    parts.update({k: spaces.Box(*OBS_KEYS[k], cells, np.float32) for k in model.config.obs_keys})
+    return spaces.Dict(parts)
+
+
+def concat_observation_space(model) -> spaces.Dict:
+    """Every robot's own observation space (:func:`robot_observation_space`), concatenated robot by robot."""
+    N = model.n_robots
+    return spaces.Dict(
+        {k: spaces.Box(np.tile(s.low, N), np.tile(s.high, N), dtype=np.float32) for k, s in robot_observation_space(model).items()}
+    )
+
+
+def observe_robots(model, state) -> dict:
+    """Every robot's own observation, arrays ``(B, N, ...)`` float32 (see :func:`robot_observation_space`).
+
+    ``"ego"``: the ego view of the robot on the map it holds, and ``others``: the other robots' positions
+    relative to it (``2 (p_j - p_i) / (high - low)``), nearest first. ``"dict"``: its state, the others'
+    states (in robot order), the map it holds and the target. With ``obs_keys``, the ``decay`` and
+    ``estimate`` maps (the same for every robot): ``"dict"`` flat, ``"ego"`` pooled.
+    """
+    B, N, n = state.x.shape
+    cells = model.grid.shape
+    if model.config.obs_type == "ego":
+        if N == 1:  # the robot's own map and state: no copies
+            flat = SimpleNamespace(x=state.x.reshape(B, n), q=state.q.reshape(B, *cells), q_target=state.q_target,
+                                   Q=getattr(state, "Q", None), mu=getattr(state, "mu", None))
+        else:
+            x = np.asarray(state.x)
+            maps = state.q if model.sensing.mode == "range" else np.broadcast_to(state.q[:, None], (B, N, *cells))
+
+            def per_robot(a):  # a team's map (B, nx, ny) as every robot's (B * N, nx, ny)
+                return None if a is None else np.broadcast_to(a[:, None], maps.shape).reshape(B * N, *cells)
+
+            flat = SimpleNamespace(x=x.reshape(B * N, n), q=maps.reshape(B * N, *cells), q_target=per_robot(state.q_target),
+                                   Q=per_robot(getattr(state, "Q", None)), mu=per_robot(getattr(state, "mu", None)))
+        out = {k: v.reshape(B, N, -1) for k, v in EgoObservation.observe(model.ego_model, flat).items()}
+        if N > 1:
+            out["others"] = _relative_positions(model, np.asarray(state.x))
+        return out
+    x = np.asarray(state.x)
+    maps = state.q if model.sensing.mode == "range" else np.broadcast_to(state.q[:, None], (B, N, *cells))
+    s = x.astype(np.float32)
+    np.minimum(np.maximum(s, model.state_low.astype(np.float32)), model.state_high.astype(np.float32), out=s)
+    out = {"state": s}
+    if N > 1:
+        others = np.stack([np.delete(s, i, axis=1) for i in range(N)], 1)
+        out["others"] = others.reshape(B, N, -1)
+    out["clarity"] = maps.reshape(B, N, -1).astype(np.float32)
+    out["target"] = np.broadcast_to(state.q_target.reshape(B, 1, -1), (B, N, model._cells)).astype(np.float32)
+    for k, v in _extra_maps(model, state).items():
+        v = np.broadcast_to(v, (B, *cells)).reshape(B, -1).astype(np.float32)
+        out[k] = np.repeat(v[:, None], N, axis=1)
+    return out
+
+
+def _relative_positions(model, x) -> np.ndarray:
+    """``(B, N, 2 (N - 1))``: for each robot the others' scaled offsets, nearest first."""
+    B, N = x.shape[:2]
+    scale = 2.0 / (model._pos_high - model._pos_low)
+    d = (x[:, None, :, :2] - x[:, :, None, :2]) * scale  # [b, i, j] = p_j - p_i
+    dist = (d * d).sum(-1)
+    dist[:, np.arange(N), np.arange(N)] = np.inf
+    order = np.argsort(dist, axis=2, kind="stable")[:, :, : N - 1]
+    near = np.take_along_axis(d, order[..., None], axis=2)
+    return np.clip(near, -2.0, 2.0).reshape(B, N, -1).astype(np.float32)
+
+
+class RobotsEgoObservation:
+    """``obs_type="ego"`` of the model: every robot's ego view (:func:`observe_robots`), concatenated robot
+    by robot (one robot: its :class:`EgoObservation`)."""
+
+    @staticmethod
+    def space(model) -> spaces.Dict:
+        return concat_observation_space(model)
+
+    @staticmethod
+    def observe(model, state) -> dict:
+        B = len(state.x)
+        return {k: v.reshape(B, -1) for k, v in observe_robots(model, state).items()}
+
+
 #: Observation types by name (``obs_type`` config key).
-OBS_TYPES: dict[str, Any] = {"dict": DictObservation, "ego": EgoObservation}
+OBS_TYPES: dict[str, Any] = {"dict": DictObservation, "ego": RobotsEgoObservation}

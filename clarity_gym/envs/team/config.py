@@ -51,6 +51,8 @@ class TeamConfig(CoverageConfig):
     naming its key.
     """
 
+    ROBOT_INFO = True
+
     n_robots: int = 4
     max_speed: Any = 0.5
     footprint_radius: Any = 0.1

@@ -127,7 +127,7 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
         if st is None:
             raise RuntimeError("call reset() before state()")
         q = self.env.model.team_map(st.q)
-        extra = self.env.model._extra_maps(st).values()
+        extra = self.env.model.extra_maps(st).values()
         s = np.concatenate([st.x[0].ravel(), q[0].ravel(), st.q_target[0].ravel(), *(v[0] for v in extra)]).astype(np.float32)
         return np.clip(s, self.state_space.low, self.state_space.high)
 
