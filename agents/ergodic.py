@@ -118,7 +118,7 @@ class ErgodicPolicy(Policy):
     and, with ``refresh > 0``, recomputed every ``refresh`` seconds from the current map; each refresh
     restarts the time averages, so the robot then covers what is still missing.
 
-    Options (spec ``"ergodic-clarity:modes=10,refresh=5"``): ``modes`` (per axis, default 5, SPEC section 4;
+    Options (spec ``"ergodic-clarity:modes=10,refresh=5"``): ``modes`` (per axis, default 5, docs/api.md's policy table;
     ``10x8`` for different counts per axis),
     ``s`` (Sobolev exponent, 1.5), ``wall`` (``reflect`` or ``clip``), ``refresh`` (seconds, ``None``: once),
     ``cap`` (clarity target cap as a fraction of ``q_inf``), ``twist`` (radians, 0.01).

@@ -3,7 +3,7 @@
 Runs the paper's Fig. 2 setup (``ClarityCoverage-v0``, 50 s, ``terminate_at_target=False``) for controllers
 A (greedy), B and C under a list of reconstruction variants, each on a small ensemble of starts (the paper's
 (0.2, 0.2) and jitters of 1 cm, half a cell), and scores each variant against what the paper's text says
-about Fig. 2(d) (its LaTeX carries no numbers; docs/fig2_study.md):
+about Fig. 2(d) (its LaTeX carries no numbers; docs/notes/fig2_study.md):
 
 * ``band_C``: RMS of C's mean(q - q_T) on t in [20, 35] s (caption: "close to 0 for t in [20-35]");
 * ``early``:  RMS of max(e_B - e_C, 0) on t in (0, 20] s (the issue's reading of the plot: C ahead of B);

@@ -148,3 +148,82 @@ def test_vector_normalize_observation_after_flatten():
     assert obs.shape == (4, 5002) and np.isfinite(obs).all()
     assert venv.obs_rms.count > 4 * 5 and venv.obs_rms.mean.shape == (5002,)
     venv.close()
+
+
+# Links: every relative link of README.md and docs/**/*.md names an existing file, and an anchor into a
+# markdown page names one of its headings (GitHub's slugs). Code (fenced blocks, inline code) is not read.
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+FENCE = re.compile(r"^(```|~~~).*?^\1[^\n]*$", re.S | re.M)
+INLINE_CODE = re.compile(r"`[^`\n]*`")
+
+
+def _slugs(text: str) -> set[str]:
+    """GitHub's anchors of a markdown page's headings (``-1``, ``-2`` for repeats)."""
+    seen, out = {}, set()
+    for line in FENCE.sub("", text).splitlines():
+        if m := re.match(r"^#{1,6}\s+(.*?)\s*#*\s*$", line):
+            slug = re.sub(r"[^\w\- ]", "", m.group(1).replace("`", "").lower()).replace(" ", "-")
+            n = seen.get(slug, 0)
+            seen[slug] = n + 1
+            out.add(slug if n == 0 else f"{slug}-{n}")
+    return out
+
+
+def _broken_links(page: Path) -> list[str]:
+    text = INLINE_CODE.sub("", FENCE.sub("", page.read_text()))
+    bad = []
+    for target in LINK.findall(text):
+        if re.match(r"^[a-z][a-z0-9+.-]*:", target):  # http:, https:, mailto:
+            continue
+        path, _, anchor = target.partition("#")
+        dest = (page.parent / path).resolve() if path else page
+        if not dest.exists():
+            bad.append(f"{target} (no such file)")
+        elif anchor and dest.suffix == ".md" and anchor not in _slugs(dest.read_text()):
+            bad.append(f"{target} (no heading #{anchor} in {dest.name})")
+    return bad
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_relative_links_resolve(page):
+    assert not _broken_links(page), f"{page.relative_to(ROOT)}: broken links {_broken_links(page)}"
+
+
+def test_link_checker_flags_missing_files_and_anchors(tmp_path):
+    (tmp_path / "other.md").write_text("# A `code` title: here\n\n## Same\n\n## Same\n")
+    page = tmp_path / "page.md"
+    page.write_text(
+        "[ok](other.md) [ok](other.md#a-code-title-here) [ok](other.md#same-1) [web](https://example.org/x)\n"
+        "[gone](missing.md) [bad anchor](other.md#nope) `[in code](nowhere.md)`\n\n```\n[fenced](nowhere.md)\n```\n"
+    )
+    assert _broken_links(page) == ["missing.md (no such file)", "other.md#nope (no heading #nope in other.md)"]
+
+
+def _api_module_rows() -> dict[str, str]:
+    """docs/api.md's module table: each module the first column names -> the row's second column."""
+    text = (ROOT / "docs" / "api.md").read_text()
+    section = text.split("## Modules", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("|") and len(cells) >= 2:
+            for name in re.findall(r"`([\w.]+)`", cells[0]):
+                rows[name] = "|".join(cells[1:])
+    return rows
+
+
+def test_api_module_table_names_every_module():
+    """Every module of clarity_gym and agents is a row of docs/api.md's module table, or is named by its
+    short name in its package's row."""
+    rows, missing = _api_module_rows(), []
+    for pkg in ("clarity_gym", "agents"):
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            parts = list(f.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            name, parent, short = ".".join(parts), ".".join(parts[:-1]), parts[-1]
+            if name in rows or (parent in rows and f"`{short}`" in rows[parent]):
+                continue
+            missing.append(name)
+    assert not missing, f"docs/api.md's module table does not name: {missing}"

@@ -1,4 +1,4 @@
-"""The coverage task's configuration (paper Sec. IV-B, Fig. 2; SPEC section 3)."""
+"""The coverage task's configuration (paper Sec. IV-B, Fig. 2; docs/envs.md)."""
 
 from __future__ import annotations
 
@@ -49,7 +49,7 @@ def check_grid(g: Grid, maps: int = 1) -> None:
 
 @dataclass(frozen=True)
 class CoverageConfig:
-    """Every parameter of the coverage task. Defaults: the paper's Fig. 2 setup (SPEC section 3)."""
+    """Every parameter of the coverage task. Defaults: the paper's Fig. 2 setup."""
 
     grid_shape: tuple[int, int] = (50, 50)
     bounds: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 1.0), (0.0, 1.0))

@@ -1,4 +1,4 @@
-"""The landing task's configuration (paper Sec. IV-D, Fig. 4; SPEC section 3)."""
+"""The landing task's configuration (paper Sec. IV-D, Fig. 4; docs/envs.md)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ RESET_KEYS = frozenset({"start", "start_velocity", "start_pitch", "site", "site_
 
 @dataclass(frozen=True)
 class LandingConfig:
-    """Every parameter of the landing task. Defaults: the Fig. 4 setup (SPEC section 3).
+    """Every parameter of the landing task. Defaults: the Fig. 4 setup.
 
     The paper prints no vehicle or sensor values (it cites a standard planar quadrotor); the vehicle
     values are this project's defaults for a small quadrotor, and the sensor values are chosen so that

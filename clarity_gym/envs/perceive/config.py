@@ -1,4 +1,4 @@
-"""The perceivability task's configuration (paper Sec. IV-C, Fig. 3; SPEC section 3).
+"""The perceivability task's configuration (paper Sec. IV-C, Fig. 3; docs/envs.md).
 :mod:`clarity_gym.oracle.tasks` builds the oracle's problem, grid and time step from it, so the HJB oracle
 solves exactly the task the env simulates."""
 
@@ -26,7 +26,7 @@ MAX_RATE_SAMPLES = 1024
 
 @dataclass(frozen=True)
 class PerceiveConfig:
-    """Every parameter of the perceivability task. Defaults: the paper's Fig. 3 (SPEC section 3)."""
+    """Every parameter of the perceivability task. Defaults: the paper's Fig. 3."""
 
     bounds: tuple[tuple[float, float], tuple[float, float]] = ((-3.0, 3.0), (-3.0, 3.0))
     dynamics: str = "single_integrator"  #: or "dubins"

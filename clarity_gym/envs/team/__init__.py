@@ -1,4 +1,4 @@
-"""The team coverage task (SPEC section 7): several robots on one clarity map. Config, model (fused exact
+"""The team coverage task (docs/teams.md): several robots on one clarity map. Config, model (fused exact
 clarity step, map sharing), viewer, the single and vector envs (:mod:`.env`) and the PettingZoo
 ``ParallelEnv`` (:mod:`.parallel`). The env class docstring (:class:`ClarityCoverageTeamEnv`) is its
 documentation."""

@@ -1,4 +1,4 @@
-"""The team coverage task's configuration (SPEC section 7): the coverage task's keys, some of them per
+"""The team coverage task's configuration (docs/teams.md): the coverage task's keys, some of them per
 robot, plus the team's own (robot count, map sharing, separation)."""
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ __all__ = ["ClarityCoverageTeamEnv", "ClarityCoverageTeamRobotsVectorEnv", "Clar
 
 
 class ClarityCoverageTeamEnv(ModelEnv):
-    """A team of robots covers a region to a target clarity on a shared map (SPEC section 7).
+    """A team of robots covers a region to a target clarity on a shared map (docs/teams.md).
 
     ## Description
     ``n_robots`` robots (default 4; single integrators at up to ``max_speed`` = 0.5 m/s, or Dubins boats),
