@@ -19,16 +19,18 @@ class ConfigError(ValueError, TypeError):
 def from_overrides(cls, base=None, overrides: Mapping[str, Any] | None = None, *, where: str = ""):
     """``cls`` built from ``base`` (or the defaults) with ``overrides`` applied.
 
-    Raises :class:`ConfigError` naming any key that is not a field of ``cls``; the dataclass's own
-    ``__post_init__`` validates the values.
+    Raises :class:`ConfigError` naming any key that is not a field of ``cls`` (and the key that replaced
+    it, for a key in ``cls.RENAMED_KEYS``); the dataclass's own ``__post_init__`` validates the values.
     """
     overrides = dict(overrides or {})
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(overrides) - names, key=str)
     if unknown:
         more = f" (and {', '.join(map(repr, unknown[1:]))})" if len(unknown) > 1 else ""
+        renamed = getattr(cls, "RENAMED_KEYS", {})
+        hints = "".join(f"; {k!r} is now {renamed[k]!r}" for k in unknown if k in renamed)
         raise ConfigError(
-            f"{where or cls.__name__} got an unexpected keyword argument {unknown[0]!r}{more}: not a config key; "
+            f"{where or cls.__name__} got an unexpected keyword argument {unknown[0]!r}{more}: not a config key{hints}; "
             f"valid keys: {sorted(names)}"
         )
     if base is None:

@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 import clarity_gym  # noqa: E402,F401
 
 BASE = dict(terminate_at_target=False, horizon=1e4)
-CORRELATED = dict(grid_shape=(32, 32), field="brownian", correlation="gp", length_scale=0.1)
+CORRELATED = dict(grid_shape=(32, 32), field="brownian", correlation="gp", correlation_length_scale=0.1)
 
 
 def parse_args(argv=None):

@@ -43,7 +43,7 @@ SUBKEYS = (
     + [("target_kwargs", {"target": "strips"}, k) for k in ("levels", "edges")]
     + [("target_kwargs", {"target": "random"}, k) for k in ("n_blobs", "low", "high", "width", "base")]
 )
-_GP = {"field": "brownian", "field_kwargs": {}, "correlation": "gp", "length_scale": 0.1}
+_GP = {"field": "brownian", "field_kwargs": {}, "correlation": "gp", "correlation_length_scale": 0.1}
 
 
 def _family(env_id: str) -> str:
@@ -59,7 +59,7 @@ def _cases():
             for key, needs, option in SUBKEYS:
                 yield pytest.param(env_id, key, (needs, option), id=f"{env_id}-{key}[{next(iter(needs.values()))}.{option}]")
             if "Team" not in env_id:  # a team's filter keeps independent cells
-                for key in ("length_scale", "nu"):
+                for key in ("correlation_length_scale", "correlation_nu"):
                     yield pytest.param(env_id, key, (_GP, None), id=f"{env_id}-{key}[gp]")
 
 
@@ -166,9 +166,9 @@ def test_a_nested_list_decay_map_is_normalised_by_the_team_as_by_the_single_env(
         ("ClarityCoverage-v0", dict(Q_kwargs={"n_spots": (1, 10**9)}, Q="hotspots"), "n_spots"),
         ("ClarityLanding-v0", dict(inertia=5e-324), "inertia"),
         ("ClarityPerceive-v0", dict(rate_samples=10**12), "rate_samples"),
-        ("ClarityCoverage-v0", dict(correlation="gp", field="brownian", length_scale=True), "length_scale"),
-        ("ClarityCoverage-v0", dict(correlation="gp", field="brownian", length_scale="0.1"), "length_scale"),
-        ("ClarityCoverage-v0", dict(correlation="gp", field="brownian", length_scale=0.1, nu="1.5"), "nu"),
+        ("ClarityCoverage-v0", dict(correlation="gp", field="brownian", correlation_length_scale=True), "correlation_length_scale"),
+        ("ClarityCoverage-v0", dict(correlation="gp", field="brownian", correlation_length_scale="0.1"), "correlation_length_scale"),
+        ("ClarityCoverage-v0", dict(correlation="gp", field="brownian", correlation_length_scale=0.1, correlation_nu="1.5"), "correlation_nu"),
         ("ClarityCoverage-v0", dict(field="stgp", field_kwargs={"length_scale": True}), "length_scale"),
         ("ClarityCoverage-v0", dict(field="stgp", field_kwargs={"time_scale": "2"}), "time_scale"),
         ("ClarityCoverage-v0", dict(field="data", field_kwargs={"data": np.zeros((30, 6, 6)), "data_dt": 1.0,
@@ -186,7 +186,7 @@ def test_extreme_numbers_and_loose_types_are_rejected_naming_the_key(env_id, kwa
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(field="brownian", correlation="gp", length_scale=5e-324), dict(field="stgp", field_kwargs={"length_scale": 5e-324})],
+    [dict(field="brownian", correlation="gp", correlation_length_scale=5e-324), dict(field="stgp", field_kwargs={"length_scale": 5e-324})],
 )
 def test_a_subnormal_length_scale_gives_finite_observations_and_rewards(kwargs):
     env = gym.make("ClarityCoverage-v0", grid_shape=(6, 6), obs_keys=("estimate",), **kwargs)

@@ -25,7 +25,7 @@ TEAM_IDS = [k for k in IDS if "Team" in k]
 FAMILIES = [
     ("ClarityCoverage-v0", {"field": "brownian"}),
     ("ClarityCoverage-v0", {"field": "stgp"}),
-    ("ClarityCoverage-v0", {"field": "stgp", "correlation": "gp", "length_scale": 0.2}),
+    ("ClarityCoverage-v0", {"field": "stgp", "correlation": "gp", "correlation_length_scale": 0.2}),
     ("ClarityCoverage-v0", {"obs_type": "ego"}),
     ("ClarityCoverage-v0", {"dynamics": "dubins"}),
     ("ClarityCoverageTeam-v0", {"sharing": "range"}),
@@ -184,7 +184,7 @@ def test_pettingzoo_env_copies_continue_bit_identically(env_id, kw):
 
 @pytest.mark.parametrize(
     ("env_id", "kw"),
-    [("ClarityCoverageTeam-v0", {"sharing": "range"}), ("ClarityCoverage-v0", {"field": "stgp", "correlation": "gp", "length_scale": 0.2})],
+    [("ClarityCoverageTeam-v0", {"sharing": "range"}), ("ClarityCoverage-v0", {"field": "stgp", "correlation": "gp", "correlation_length_scale": 0.2})],
     ids=["team", "gp"],
 )
 def test_envs_sent_to_spawned_workers_continue(env_id, kw):

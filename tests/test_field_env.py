@@ -153,8 +153,8 @@ def test_a_hovering_robot_learns_the_field_under_it():
         ({"obs_keys": ("estimate",)}, "obs_keys"),
         ({"obs_keys": ("truth",)}, "obs_keys"),
         ({"correlation": "gp"}, "correlation"),
-        ({"field": "brownian", "correlation": "gp", "length_scale": -0.1}, "length_scale"),
-        ({"field": "brownian", "correlation": "gp", "length_scale": float("nan")}, "length_scale"),
+        ({"field": "brownian", "correlation": "gp", "correlation_length_scale": -0.1}, "correlation_length_scale"),
+        ({"field": "brownian", "correlation": "gp", "correlation_length_scale": float("nan")}, "correlation_length_scale"),
         ({"field": "brownian", "correlation": "gp", "grid_shape": (70, 70)}, "grid_shape"),
         ({"field": "brownian", "field_kwargs": {"length_scale": 0.1}}, "field_kwargs"),
         ({"field": "stgp", "field_kwargs": {"length_scale": -1.0}}, "length_scale"),
@@ -183,10 +183,10 @@ def test_split_draws_instances_from_disjoint_seed_ranges():
 
 
 def test_correlated_filter_at_zero_length_scale_is_the_independent_model():
-    """correlation="gp" with length_scale 0 keeps a diagonal covariance: the clarity map is the exact
+    """correlation="gp" with correlation_length_scale 0 keeps a diagonal covariance: the clarity map is the exact
     per-cell clarity step of the independent model (the same trajectory, to rounding)."""
     kw = dict(grid_shape=(16, 16), field="brownian", Q=0.2, R=0.05, horizon=3.0, terminate_at_target=False)
-    a = gym.make("ClarityCoverage-v0", correlation="gp", length_scale=0.0, **kw)
+    a = gym.make("ClarityCoverage-v0", correlation="gp", correlation_length_scale=0.0, **kw)
     b = gym.make("ClarityCoverage-v0", **kw)
     a.reset(seed=0)
     b.reset(seed=0)
@@ -201,7 +201,7 @@ def test_correlated_filter_at_zero_length_scale_is_the_independent_model():
 def test_correlated_field_is_calibrated_and_informs_neighbours():
     """With correlation the squared error still matches the marginal variance 1/q - 1, and a measurement
     raises the clarity of cells outside the footprint (which the independent model leaves decaying)."""
-    cfg = dict(SMALL, grid_shape=(8, 8), Q=0.3, field="brownian", correlation="gp", length_scale=0.25)
+    cfg = dict(SMALL, grid_shape=(8, 8), Q=0.3, field="brownian", correlation="gp", correlation_length_scale=0.25)
     model = CoverageModel(CoverageConfig(**cfg))
     last = _run(model, rows=300, steps=20)[-1]
     P = 1.0 / last.q - 1.0

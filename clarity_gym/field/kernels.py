@@ -23,16 +23,17 @@ def check_positive(value, name: str) -> float:
     return float(check_number(name, value, low=0, low_open=True))
 
 
-def check_kernel(length_scale, nu) -> tuple[float, float]:
-    """``(length_scale, nu)`` as floats; ``ValueError`` naming a length scale that is not a number in
-    ``[0, MAX_SCALE]`` or a smoothness not in :data:`MATERN_NU` (bools and strings are not numbers)."""
-    ell = float(check_number("length_scale", length_scale, low=0, high=MAX_SCALE))
+def check_kernel(length_scale, nu, names=("length_scale", "nu")) -> tuple[float, float]:
+    """``(length_scale, nu)`` as floats; ``ValueError`` naming (``names``) a length scale that is not a
+    number in ``[0, MAX_SCALE]`` or a smoothness not in :data:`MATERN_NU` (bools and strings are not
+    numbers)."""
+    ell = float(check_number(names[0], length_scale, low=0, high=MAX_SCALE))
     try:
-        v = float(check_number("nu", nu, allow_inf=True))
+        v = float(check_number(names[1], nu, allow_inf=True))
     except ValueError:
         v = math.nan
     if v not in MATERN_NU:
-        raise ValueError(f"config key 'nu' must be one of {MATERN_NU}, got {nu!r}")
+        raise ValueError(f"config key {names[1]!r} must be one of {MATERN_NU}, got {nu!r}")
     return ell, v
 
 

@@ -17,16 +17,18 @@ from ...grid import Grid
 from ...sensing import ConstantNoise, DiskFootprint, GaussianFootprint
 from .generator import DECAYS, TARGETS, make_decay, make_target
 from .observations import OBS_KEYS, OBS_TYPES
+from .truths import FIELDS, make_truth
 
-__all__ = ["RESET_KEYS", "SPACE_KEYS", "CoverageConfig"]
+__all__ = ["FIELDS", "RENAMED_KEYS", "RESET_KEYS", "SPACE_KEYS", "CoverageConfig"]
 
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
 SPACE_KEYS = frozenset({"grid_shape", "bounds", "dynamics", "obs_type", "ego_pool", "obs_keys"})
 #: Keys used only by ``reset`` (the initial state and the target map): they may differ between the envs
 #: of one batch (:meth:`CoverageModel.reset_many`); every other key is shared by the batch.
 RESET_KEYS = frozenset({"start", "heading", "target", "target_kwargs", "q0", "split"})
-#: Field models of the true quantity (config key ``field``), see :mod:`clarity_gym.envs.coverage.field`.
-FIELDS = ("brownian", "stgp", "data")
+#: Former config keys and the keys that replaced them: the correlated filter's kernel is
+#: ``correlation_length_scale`` / ``correlation_nu``, apart from a truth's ``field_kwargs`` options.
+RENAMED_KEYS = {"length_scale": "correlation_length_scale", "nu": "correlation_nu"}
 #: The most cells a correlated (``correlation="gp"``) filter keeps a dense joint covariance over.
 MAX_CORRELATED_CELLS = 64 * 64
 #: The smallest prior clarity with a field: its prior variance ``1 / q0 - 1`` is at most ``MAX_SCALE``.
@@ -65,16 +67,17 @@ class CoverageConfig:
     Q: Any = 0.001
     Q_kwargs: dict = dataclasses.field(default_factory=dict)
     q0: float = 0.1  #: prior clarity of every cell (prior variance of the field ``1 / q0 - 1``)
-    #: The true quantity the robot measures: None (clarity only), ``"brownian"`` (per-cell
-    #: ``dm/dt = w``, ``w ~ N(0, Q(p))``, the paper's model), ``"stgp"`` (spatiotemporal GP) or ``"data"``
-    #: (a user's array or file); options in ``field_kwargs`` (see :mod:`clarity_gym.envs.coverage.field`).
+    #: The true quantity the robot measures: None (clarity only) or a name in
+    #: :data:`~clarity_gym.envs.coverage.truths.FIELDS`; its options in ``field_kwargs`` (see
+    #: :mod:`clarity_gym.envs.coverage.truths`).
     field: str | None = None
     field_kwargs: dict = dataclasses.field(default_factory=dict)
     #: None (independent cells) or ``"gp"``: the filter keeps the joint covariance over the cells, with
-    #: Matérn correlation of ``length_scale`` (m) and smoothness ``nu``; needs a ``field``.
+    #: Matérn correlation of ``correlation_length_scale`` (m) and smoothness ``correlation_nu``; needs a
+    #: ``field``.
     correlation: str | None = None
-    length_scale: float = 0.0
-    nu: float = 1.5
+    correlation_length_scale: float = 0.0
+    correlation_nu: float = 1.5
     #: None, or ``"train" | "val" | "test"``: every random draw of a reset (start, target, decay map, truth)
     #: comes from a generator seeded with an episode seed in the split's range of ``SPLITS``.
     split: str | None = None
@@ -162,7 +165,7 @@ class CoverageConfig:
 
     def _check_field(self, g: Grid) -> None:
         if self.field is not None:
-            check_choice("field", self.field, set(FIELDS))
+            check_choice("field", self.field, set(FIELDS))  # the registry: every registered truth
             if not self.q0 >= MIN_Q0_FIELD:
                 raise ValueError(
                     f"config key 'q0' must be >= {MIN_Q0_FIELD:.3g} with a field (prior variance 1/q0 - 1 at most "
@@ -181,9 +184,11 @@ class CoverageConfig:
                 )
         from ...field.kernels import check_kernel
 
-        ell, nu = check_kernel(self.length_scale, self.nu)
-        object.__setattr__(self, "length_scale", ell)
-        object.__setattr__(self, "nu", nu)
+        ell, nu = check_kernel(
+            self.correlation_length_scale, self.correlation_nu, names=("correlation_length_scale", "correlation_nu")
+        )
+        object.__setattr__(self, "correlation_length_scale", ell)
+        object.__setattr__(self, "correlation_nu", nu)
         if self.split is not None:
             check_choice("split", self.split, set(SPLITS))
         keys = tuple(self.obs_keys) if isinstance(self.obs_keys, (tuple, list)) else None
@@ -193,9 +198,10 @@ class CoverageConfig:
             raise ValueError("config key 'obs_keys' has 'estimate', which needs a 'field'")
         object.__setattr__(self, "obs_keys", keys)
         if self.field is not None:
-            from .field import make_truth
-
             make_truth(self)  # a bad field_kwargs or data array fails here, at construction
+
+    #: Former keys and their replacements, named by the unknown-key error.
+    RENAMED_KEYS = RENAMED_KEYS
 
     # -- the robot axis: one robot (a team config overrides these with its own keys) ---------------
     #: Robots on the map; their map sharing rule, link radius and separation (a team's keys).

@@ -1,194 +1,29 @@
 """The coverage task's field: the true quantity ``m(p, t)`` the robot measures and the filter's estimate
 ``mu`` kept beside the clarity map (config keys ``field``, ``field_kwargs``, ``correlation``).
 
-Field models (``field=``), each with ``field_kwargs``:
-
-- ``"brownian"`` (the paper's model, eq. mdot): ``dm/dt = w``, ``w ~ N(0, Q(p))`` per cell (spatially
-  correlated with the filter's Matérn kernel when ``correlation="gp"``), started from the filter's prior
-  ``N(0, 1/q0 - 1)``. No options. The truth follows the filter's model, so the squared error is calibrated.
-- ``"stgp"``: a spatiotemporal Gaussian process, Matérn in space (``length_scale``, default 0.2 of the
-  domain's x extent; ``nu``, default 1.5) times an OU kernel in time (``time_scale`` in s; default
-  ``2 variance / Q(p)`` per cell, the OU process whose diffusion is the filter's ``Q``, so a decay map
-  gives fast-changing regions), marginal ``variance`` (default the prior variance ``1/q0 - 1``); sampled
-  exactly on the grid at the step times (:class:`clarity_gym.field.stgp.STGPTruth`).
-- ``"data"``: a user's array ``(T, nx, ny)`` or file (``data=``; ``.npz``, or NetCDF with the ``netcdf``
-  extra; ``key``, ``data_dt``), resampled to the grid and step times and normalised to zero mean and the
-  prior variance (``normalise=True``; :class:`clarity_gym.field.data.DataTruth`); each episode starts at
-  a random time of the record (of the ``split``'s block of it).
+The truths (``field=``, each with its ``field_kwargs``) and their registry are in
+:mod:`clarity_gym.envs.coverage.truths`.
 
 Over a step the sensor's information rate ``gamma`` is held (the exact clarity step); the filter is the
 split of :mod:`clarity_gym.field.kalman`: the measurement ``z = m(t + dt/2) + N(0, 1/g)`` of every cell
 with ``gamma > 0`` updates the estimate with gain ``K = g (P + a) / (1 + g (P + a))``, ``P = 1/q - 1``
 (:func:`~clarity_gym.field.kalman.estimate_step`).
-``m(t + dt/2)`` is the Brownian bridge sample for ``"brownian"`` (drawn as part of the measurement
-noise) and the linear interpolation of the step's ends otherwise.
+``m(t + dt/2)`` is the truth's middle of the step (``m_mid`` of its ``advance``, or the mean of the step's
+ends with the variance ``mid_var`` about it drawn as part of the measurement noise).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ...clarity import variance_from_clarity
-from ...config import SCALE, check_bool, check_number
 from ...field.kalman import estimate_step, measure, split_parameters
-from ...field.noise import seed_streams, stream_bytes, stream_normals
+from ...field.noise import seed_streams, stream_bytes
 from ...sensing import ConstantNoise, DiskFootprint
 from ..base import row_normals
+from .truths import BrownianTruth, DataFieldTruth, STGPFieldTruth, make_truth
 
 __all__ = ["make_truth", "FieldPart", "BrownianTruth", "STGPFieldTruth", "DataFieldTruth"]
-
-
-def _prior_variance(cfg) -> float:
-    return float(variance_from_clarity(float(cfg.q0)))
-
-
-def _variance_option(kw: dict):
-    """``field_kwargs['variance']`` popped from ``kw`` and checked (``None``: the prior variance)."""
-    v = kw.pop("variance", None)
-    if v is not None:
-        check_number("field_kwargs['variance']", v, **SCALE)
-    return v
-
-
-def _take(kwargs: dict, allowed: set, name: str) -> dict:
-    bad = sorted(set(kwargs) - allowed)
-    if bad:
-        raise ValueError(f"config key 'field_kwargs' has {bad}, not options of field {name!r} (allowed: {sorted(allowed)})")
-    return kwargs
-
-
-class BrownianTruth:
-    """``dm/dt = w`` per cell (eq. mdot), from the prior ``N(0, P0)``; spatially correlated increments and
-    prior (the filter's kernel) with ``correlation="gp"``."""
-
-    def __init__(self, cfg):
-        _take(cfg.field_kwargs, set(), "brownian")
-        self.grid = cfg.grid
-        self.P0 = _prior_variance(cfg)
-        self.sampler = None
-        if cfg.correlation == "gp":
-            from ...field.stgp import MaternSampler
-
-            self.sampler = MaternSampler(self.grid, cfg.length_scale, cfg.nu, 1.0)
-
-    @property
-    def n_normals(self) -> int:
-        """Standard normals one unit-variance sample of the increments (or the prior) takes."""
-        return self.grid.shape[0] * self.grid.shape[1] if self.sampler is None else self.sampler.n_normals
-
-    def _field(self, z):
-        """Unit-variance samples ``(B, nx, ny)`` from normals ``z (B, n_normals)``."""
-        return z.reshape(len(z), *self.grid.shape) if self.sampler is None else self.sampler.transform(z)
-
-    def _unit(self, streams):
-        z, streams = stream_normals(streams, self.n_normals)
-        return self._field(z), streams
-
-    def scale(self, cfg) -> float:
-        return math.sqrt(_prior_variance(cfg))
-
-    def reset(self, rng, scale) -> tuple[np.ndarray, float]:
-        return scale * self._field(rng.standard_normal((1, self.n_normals)))[0], 0.0
-
-    def advance(self, m, t0, step, Q, dt, streams, scale):
-        """``(m_mid, m_end, mid_var, streams)`` over the step: with independent cells the end is drawn and
-        the middle (``None``: the caller takes the bridge mean ``(m + m_end) / 2`` where it measures) has
-        the bridge variance ``Q dt / 4`` left to the measurement noise; with correlated cells both halves
-        are drawn."""
-        if self.sampler is None:
-            z, streams = self._unit(streams)
-            z *= np.sqrt(Q * dt)
-            return None, m + z, Q * (dt / 4.0), streams
-        half = np.sqrt(Q * (dt / 2.0))
-        z1, streams = self._unit(streams)
-        z2, streams = self._unit(streams)
-        m_mid = m + half * z1
-        return m_mid, m_mid + half * z2, 0.0, streams
-
-
-class STGPFieldTruth:
-    """The ``"stgp"`` truth: :class:`clarity_gym.field.stgp.STGPTruth` (unit variance, scaled per env by
-    the standard deviation of its config) with the decay-derived time scale ``2 variance / Q(p)``."""
-
-    def __init__(self, cfg):
-        from ...field.stgp import STGPTruth
-
-        kw = dict(_take(cfg.field_kwargs, {"length_scale", "nu", "variance", "time_scale"}, "stgp"))
-        (x_lo, x_hi), _ = cfg.grid.bounds
-        self.variance = _variance_option(kw)
-        ts = kw.pop("time_scale", None)
-        self.decay_time_scale = ts is None  #: tau = 2 variance / Q, per cell and env
-        self.truth = STGPTruth(cfg.grid, cfg.dt, kw.pop("length_scale", 0.2 * (x_hi - x_lo)), kw.pop("nu", 1.5), 1.0, math.inf if ts is None else ts)
-
-    def scale(self, cfg) -> float:
-        return math.sqrt(self.variance if self.variance is not None else _prior_variance(cfg))
-
-    def reset(self, rng, scale):
-        return scale * self.truth.initial(rng.standard_normal((1, self.truth.n_normals)))[0], 0.0
-
-    def advance(self, m, t0, step, Q, dt, streams, scale):
-        z, streams = stream_normals(streams, self.truth.n_normals)
-        s = scale[:, None, None]
-        rate = Q * dt / (2.0 * s * s) if self.decay_time_scale else None  # dt / tau
-        return None, self.truth.advance(m, z, dt_over_tau=rate, scale=s), 0.0, streams
-
-
-class DataFieldTruth:
-    """The ``"data"`` truth: :class:`clarity_gym.field.data.DataTruth`, an episode a window of the record
-    starting at a uniform random time of the split's block."""
-
-    def __init__(self, cfg):
-        from ...field.data import DataTruth
-
-        kw = dict(_take(cfg.field_kwargs, {"data", "key", "data_dt", "normalise", "variance"}, "data"))
-        if "data" not in kw:
-            raise ValueError("field 'data' needs field_kwargs={'data': an array (T, nx, ny) or a .npz/.nc path}")
-        source = kw.pop("data")
-        if "key" in kw:
-            from ...field.data import load_field_data
-
-            source = load_field_data(source, key=kw.pop("key"))
-        self.variance = _variance_option(kw)
-        if kw.get("data_dt") is not None:
-            kw["data_dt"] = check_number("field_kwargs['data_dt']", kw["data_dt"], **SCALE)
-        if "normalise" in kw:
-            kw["normalise"] = check_bool("field_kwargs['normalise']", kw["normalise"])
-        self.normalise = kw.get("normalise", True)
-        try:
-            self.truth = DataTruth(source, cfg.grid, cfg.dt, cfg.horizon, variance=1.0, **kw)
-            self.range = self.truth.start_range(cfg.split)
-        except ValueError as e:
-            if "field_kwargs" in str(e):
-                raise
-            raise ValueError(f"config key 'field_kwargs' of field 'data': {e}") from None
-
-    def scale(self, cfg) -> float:
-        """The normalised record's standard deviation (1 for raw units)."""
-        if not self.normalise:
-            return 1.0
-        return math.sqrt(self.variance if self.variance is not None else _prior_variance(cfg))
-
-    def reset(self, rng, scale):
-        t0 = float(rng.uniform(*self.range)) if self.range[1] > self.range[0] else float(self.range[0])
-        return scale * self.truth.at(np.array([t0]))[0], t0
-
-    def advance(self, m, t0, step, Q, dt, streams, scale):
-        t = t0 + step * dt
-        s = scale[:, None, None]
-        return s * self.truth.at(t + 0.5 * dt), s * self.truth.at(t + dt), 0.0, streams
-
-
-TRUTHS = {"brownian": BrownianTruth, "stgp": STGPFieldTruth, "data": DataFieldTruth}
-
-
-def make_truth(cfg):
-    """The truth model of a config with a ``field`` (``ValueError`` naming a bad option)."""
-    try:
-        return TRUTHS[cfg.field](cfg)
-    except TypeError as e:
-        raise ValueError(f"config key 'field_kwargs' does not fit field {cfg.field!r}: {e}") from None
 
 
 class FieldPart:
@@ -204,7 +39,7 @@ class FieldPart:
         if cfg.correlation == "gp":
             from ...field.gp import CorrelatedFilter
 
-            self.filter = CorrelatedFilter(self.grid, cfg.length_scale, cfg.nu, dtype=getattr(model, "_np_dtype", None))
+            self.filter = CorrelatedFilter(self.grid, cfg.correlation_length_scale, cfg.correlation_nu, dtype=getattr(model, "_np_dtype", None))
         # A disk sensor of constant noise has one rate in its footprint: with a scalar Q the split is two
         # numbers, taken once (the same values split_parameters gives cell by cell).
         self._split_levels = None
