@@ -203,34 +203,79 @@ def sensor_windows(grid: Grid, reach: float, pos):
     rows = i0[:, None] + arange_like(wx, i0)[None]  # (K, wx)
     cols = j0[:, None] + arange_like(wy, j0)[None]  # (K, wy)
     # Cell centres looked up (float64) from the grid's axes: bitwise the one-robot slicing path's centres.
+    # Stored as x and y planes (each read contiguously), seen as (K, wx, wy, 2).
     ax, ay = grid._axes if xp is np else grid._axes_on(pos.device)
-    px = ax[rows][:, :, None]
-    py = ay[cols][:, None, :]
-    pts = xp.stack(np.broadcast_arrays(px, py) if xp is np else xp.broadcast_tensors(px, py), -1)
-    return rows, cols, pts
+    K = rows.shape[0]
+    if xp is np:
+        planes = np.empty((2, K, wx, wy))
+        planes[0] = ax[rows][:, :, None]
+        planes[1] = ay[cols][:, None, :]
+        return rows, cols, np.moveaxis(planes, 0, -1)
+    planes = xp.stack([ax[rows][:, :, None].expand(K, wx, wy), ay[cols][:, None, :].expand(K, wx, wy)])
+    return rows, cols, planes.movedim(0, -1)
 
 
 def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
-    """Advance maps ``q (M, nx, ny)`` by ``dt`` with several robots measuring them (numpy).
+    """Advance maps ``q (M, nx, ny)`` by ``dt`` with several robots measuring them (numpy or torch).
 
     ``sensing``: a sequence of ``(x (K, n), sensor, rows (K,))``: robot ``k`` at state ``x[k]`` (held over
     the step) with ``sensor`` measures map ``rows[k]``. Measurements of different robots are independent,
     so the information rates of all robots seeing a cell add, ``gamma(p) = sum_k C_k(x_k, p)^2 / R_k``
     (eq. clarity_dynamics), and every cell with ``gamma > 0`` takes one exact step
     :func:`~clarity_gym.clarity.clarity_step` with that rate; the others take the exact decay (the step at
-    ``gamma = 0``; bitwise the same in float64). Only the index windows around the robots are evaluated.
-    With one robot per map and float64 maps this is :func:`update_clarity_map`, bitwise. ``Q``: a scalar
-    or ``(M, nx, ny)``. Returns a new array of ``q``'s dtype.
+    ``gamma = 0``; bitwise the same in float64). Only the index windows around the robots
+    (:func:`sensor_windows`) are evaluated. With one robot per map and float64 maps this is
+    :func:`update_clarity_map`, bitwise. ``Q``: a scalar or ``(M, nx, ny)``. Rates must be finite and
+    ``>= 0`` (every built-in sensor's are). Returns a new array of ``q``'s dtype.
 
     The rates are added in float64: per entry of ``sensing`` robot by robot (in the order of ``x``), then
-    the entries' sums in their order. Only the robots whose window overlaps another's on the same map
-    have rates to add; every other robot's own rates are the fused ones.
+    the entries' sums in their order (on numpy only where windows on one map overlap, in a kept scratch
+    buffer; on torch with ``index_add_``, so on a GPU in any order, equal to float rounding).
 
     ``return_seen``: also return, per entry of ``sensing``, the cells its robots see as flat arrays
     ``(k, idx, gamma_k, gamma)``: the robot (row of ``x``), the cell's flat index into ``q``, the robot's
-    own rate there and the fused rate (a cell seen by several robots appears once per robot; ``gamma``
-    may be ``gamma_k`` itself where no other robot's window reaches).
+    own rate there and the fused rate (a cell seen by several robots appears once per robot).
     """
+    if isinstance(q, np.ndarray):
+        return _fuse_numpy(q, Q, sensing, grid, dt, return_seen)
+    import torch
+
+    nx, ny = grid.shape
+    size = q.shape[0] * nx * ny
+    out = astype_like(clarity_decay(q, Q, dt), q).contiguous()
+    seen, windows = [], []  # per entry: (k, idx, g) of the cells its robots see; the windows' (flat, rates)
+    for x, sensor, rows in sensing:
+        if not len(x):
+            empty = torch.zeros(0, dtype=torch.int64, device=q.device)
+            seen.append((empty, empty, empty.double()))
+            continue
+        r, c, pts = sensor_windows(grid, sensor.reach, x[:, :2])
+        K, wx, wy = len(x), r.shape[1], c.shape[1]
+        g = sensor.information_rate(x[:, None, None, :], pts).expand(K, wx, wy).reshape(-1)
+        flat = ((rows[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).reshape(-1)
+        pos = (g > 0).nonzero()[:, 0]
+        seen.append((pos // (wx * wy), flat[pos], g[pos]))
+        windows.append((flat, g))
+    at = torch.cat([s[1] for s in seen])
+    rate = None
+    for flat, g in windows:
+        part = g.new_zeros(size).index_add_(0, flat, g)[at]
+        rate = part if rate is None else rate.add_(part)
+    if rate is not None:
+        Q_at = Q.reshape(-1)[at] if getattr(Q, "ndim", 0) == q.ndim else Q
+        out.reshape(-1)[at] = clarity_step(q.reshape(-1)[at], rate, Q_at, dt).to(out.dtype)
+    if not return_seen:
+        return out
+    result, start = [], 0
+    for k, idx, g in seen:
+        result.append((k, idx, g, rate[start : start + len(idx)] if rate is not None else g))
+        start += len(idx)
+    return out, result
+
+
+def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
+    """:func:`fuse_clarity_map` on numpy: rates are added only where the windows of robots on one map
+    overlap (:func:`_crowded`), in a kept scratch buffer; every other robot's own rates are the fused ones."""
     cells = grid.shape[0] * grid.shape[1]
     out = _decayed(q, Q, dt)
     wins = [_window_rates(grid, x, sensor, rows, cells) if len(x) else None for x, sensor, rows in sensing]

@@ -54,12 +54,13 @@ def main(argv=None):
 
     m = env.unwrapped.model
     st = m.reset(np.random.default_rng(0))
+    x = st.x[:, 0]  # the one robot's state (B, n)
     n = 5000
-    t_map = timeit(lambda: update_clarity_map(st.q, 0.001, st.x, m.sensor, m.grid, 0.1), n)
+    t_map = timeit(lambda: update_clarity_map(st.q, 0.001, x, m.sensor, m.grid, 0.1), n)
     centers = m.grid.centers()[None]
 
     def full_map():  # the same update without the window: gamma and the exact step for every cell
-        gamma = m.sensor.information_rate(st.x[:, None, None, :], centers)
+        gamma = m.sensor.information_rate(x[:, None, None, :], centers)
         return clarity_step(st.q, gamma, 0.001, 0.1)
 
     t_full = timeit(full_map, n)

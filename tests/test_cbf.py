@@ -91,7 +91,7 @@ def test_lie_derivative_first_order_matches_the_env_step():
     """The env's own step (exact clarity step, RK4 vehicle) moves h at the rate Lfh."""
     rng = np.random.default_rng(1)
     for x, q in random_states(rng, 10):
-        cfg = LandingConfig(dt=1e-6, site_drift=False)
+        cfg = LandingConfig(dt=1e-6, horizon=1.0, site_drift=False)  # one step is all the test takes
         model = LandingModel(cfg)
         cbf = LandingCBF.from_config(cfg)
         st = model.reset(np.random.default_rng(0), 1)

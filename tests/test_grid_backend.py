@@ -85,12 +85,18 @@ def test_torch_vector_env_steps_with_either_map_dtype(dtype, N):
 
 
 @pytest.mark.parametrize("overrides", [{"R": 1e-310}, {"C": 1e160}, {"C": 1e160, "R": 1e100}])
-def test_env_with_an_overflowing_rate_senses_to_full_clarity(overrides):
-    # gamma = C^2 / R overflows to inf: cells under the footprint reach q = 1, none becomes NaN
-    env = gym.make("ClarityCoverage-v0", **overrides)
-    env.reset(seed=0)
-    with np.errstate(over="ignore"):
-        for _ in range(5):
-            obs, reward, *_ = env.step(env.action_space.sample())
-            assert np.all((obs["clarity"] >= 0) & (obs["clarity"] <= 1)) and np.isfinite(reward)
-    assert obs["clarity"].max() == 1.0
+def test_a_config_whose_rate_would_overflow_is_refused_naming_the_key(overrides):
+    # gamma = C^2 / R would overflow to inf: the config's limits refuse it before any step, naming the key
+    key = "R" if overrides.get("R", 1) < 1e-9 else "C"
+    with pytest.raises(ValueError, match=f"config key '{key}'"):
+        gym.make("ClarityCoverage-v0", **overrides)
+
+
+def test_an_infinite_rate_senses_to_full_clarity():
+    # the exact step at gamma = inf (a sensor's rate that overflows) reaches q = 1, never NaN
+    from clarity_gym.clarity import clarity_step
+
+    q = np.array([0.0, 0.3, 1.0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = clarity_step(q, np.full(3, np.inf), 0.1, 0.1)
+    np.testing.assert_array_equal(out, 1.0)

@@ -677,7 +677,8 @@ def _scatter(out: dict, part: dict, rows, n: int, b: Backend, reset: bool = Fals
             continue
         if k not in out:
             out[k] = b.zeros(n, "bool" if to_numpy(v[:0]).dtype == np.bool_ else "float64")
-        out[k][rows] = v
+        dst = out[k]
+        dst[rows] = v if not b.is_torch else b.asarray(v, str(dst.dtype).removeprefix("torch."))
     if reset:
         for k in set(out) - set(part):
             if isinstance(out[k], dict):

@@ -195,12 +195,12 @@ class CoverageModel(OnDevice):
             if field:
                 self.field.reset_rows(cfg, rngs, rows, m, mu, t0, scale, S, streams)
         steps = np.zeros(B, dtype=np.int64)
-        collisions = steps.copy() if cfg0.ROBOT_INFO else None
         if self.device is not None:
             x = self.xp.as_tensor(x, device=self.device)
             steps = self.xp.as_tensor(steps, device=self.device)
             if Q is not None:
                 Q = self.xp.as_tensor(Q, dtype=self.dtype, device=self.device)
+        collisions = self.robots.zeros(B) if cfg0.ROBOT_INFO else None
         deficit = _mean_deficit(self.sensing.team_map(q), q_target)
         deficit = deficit if self.device is None else deficit.double()
         if S is not None:
@@ -277,9 +277,9 @@ class CoverageModel(OnDevice):
         out = coverage_metrics(self.sensing.team_map(state.q), state.q_target, self._time(state.step))
         if self.config.ROBOT_INFO:
             B = len(state.x)
-            out["collisions"] = np.zeros(B, dtype=np.int64)
+            out["collisions"] = self.robots.zeros(B)
             out["collisions_total"] = state.collisions
-            out["sensing_gain"] = {name: np.zeros(B) for name in robot_names(self.n_robots)}
+            out["sensing_gain"] = {name: self.robots.zeros(B, "float64") for name in robot_names(self.n_robots)}
         if state.m is not None:
             out["rmse"] = rmse(state.m, state.mu)
         return out

@@ -280,35 +280,53 @@ def concat_observation_space(model) -> spaces.Dict:
     )
 
 
+def _expand(a, shape):
+    """``a`` broadcast to ``shape`` (a view), numpy or torch."""
+    return np.broadcast_to(a, shape) if isinstance(a, np.ndarray) else a.expand(shape)
+
+
 def observe_robots(model, state) -> dict:
     """Every robot's own observation, arrays ``(B, N, ...)`` float32 (see :func:`robot_observation_space`).
 
     ``"ego"``: the ego view of the robot on the map it holds, and ``others``: the other robots' positions
     relative to it (``2 (p_j - p_i) / (high - low)``), nearest first. ``"dict"``: its state, the others'
     states (in robot order), the map it holds and the target. With ``obs_keys``, the ``decay`` and
-    ``estimate`` maps (the same for every robot): ``"dict"`` flat, ``"ego"`` pooled.
+    ``estimate`` maps (the same for every robot): ``"dict"`` flat, ``"ego"`` pooled. numpy arrays or torch
+    tensors (the model's backend).
     """
     B, N, n = state.x.shape
     cells = model.grid.shape
+    x = state.x
+    maps = state.q if model.sensing.mode == "range" else _expand(state.q[:, None], (B, N, *cells))
     if model.config.obs_type == "ego":
         if N == 1:  # the robot's own map and state: no copies
-            flat = SimpleNamespace(x=state.x.reshape(B, n), q=state.q.reshape(B, *cells), q_target=state.q_target,
+            flat = SimpleNamespace(x=x.reshape(B, n), q=state.q.reshape(B, *cells), q_target=state.q_target,
                                    Q=getattr(state, "Q", None), mu=getattr(state, "mu", None))
         else:
-            x = np.asarray(state.x)
-            maps = state.q if model.sensing.mode == "range" else np.broadcast_to(state.q[:, None], (B, N, *cells))
-
             def per_robot(a):  # a team's map (B, nx, ny) as every robot's (B * N, nx, ny)
-                return None if a is None else np.broadcast_to(a[:, None], maps.shape).reshape(B * N, *cells)
+                return None if a is None else _expand(a[:, None], maps.shape).reshape(B * N, *cells)
 
             flat = SimpleNamespace(x=x.reshape(B * N, n), q=maps.reshape(B * N, *cells), q_target=per_robot(state.q_target),
                                    Q=per_robot(getattr(state, "Q", None)), mu=per_robot(getattr(state, "mu", None)))
         out = {k: v.reshape(B, N, -1) for k, v in EgoObservation.observe(model.ego_model, flat).items()}
         if N > 1:
-            out["others"] = _relative_positions(model, np.asarray(state.x))
+            out["others"] = _relative_positions(model, x)
         return out
-    x = np.asarray(state.x)
-    maps = state.q if model.sensing.mode == "range" else np.broadcast_to(state.q[:, None], (B, N, *cells))
+    if model.device is not None:
+        f32 = model.xp.float32
+        lo = model.xp.as_tensor(model.state_low, dtype=f32, device=model.device)
+        hi = model.xp.as_tensor(model.state_high, dtype=f32, device=model.device)
+        s = x.to(f32).clamp_(lo, hi)
+        out = {"state": s}
+        if N > 1:
+            keep = [[j for j in range(N) if j != i] for i in range(N)]
+            out["others"] = s[:, model.xp.as_tensor(keep, device=model.device)].reshape(B, N, -1)
+        out["clarity"] = maps.reshape(B, N, -1).to(f32)
+        out["target"] = state.q_target.reshape(B, 1, -1).to(f32).expand(B, N, model._cells).contiguous()
+        for k, v in _extra_maps(model, state).items():
+            v = model.xp.as_tensor(v, device=model.device).expand(B, *cells).reshape(B, 1, -1).to(f32)
+            out[k] = v.expand(B, N, -1).contiguous()
+        return out
     s = x.astype(np.float32)
     np.minimum(np.maximum(s, model.state_low.astype(np.float32)), model.state_high.astype(np.float32), out=s)
     out = {"state": s}
@@ -323,13 +341,21 @@ def observe_robots(model, state) -> dict:
     return out
 
 
-def _relative_positions(model, x) -> np.ndarray:
+def _relative_positions(model, x):
     """``(B, N, 2 (N - 1))``: for each robot the others' scaled offsets, nearest first."""
     B, N = x.shape[:2]
     scale = 2.0 / (model._pos_high - model._pos_low)
+    torch = not isinstance(x, np.ndarray)
+    if torch:
+        scale = model.xp.as_tensor(scale, dtype=x.dtype, device=x.device)
     d = (x[:, None, :, :2] - x[:, :, None, :2]) * scale  # [b, i, j] = p_j - p_i
     dist = (d * d).sum(-1)
-    dist[:, np.arange(N), np.arange(N)] = np.inf
+    eye = np.arange(N)
+    dist[:, eye, eye] = float("inf")
+    if torch:
+        order = dist.argsort(dim=2, stable=True)[:, :, : N - 1]
+        near = d.gather(2, order[..., None].expand(B, N, N - 1, 2))
+        return near.clamp(-2.0, 2.0).reshape(B, N, -1).to(model.xp.float32)
     order = np.argsort(dist, axis=2, kind="stable")[:, :, : N - 1]
     near = np.take_along_axis(d, order[..., None], axis=2)
     return np.clip(near, -2.0, 2.0).reshape(B, N, -1).astype(np.float32)

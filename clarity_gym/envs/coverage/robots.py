@@ -108,23 +108,31 @@ class Robots(OnDevice):
             xi[..., :2] = xi[..., :2].clamp(self._pos_low_t, self._pos_high_t)
         return xi
 
+    def zeros(self, n: int, dtype: str = "int64"):
+        """``n`` zeros of ``dtype`` on the robots' backend."""
+        xp = self.xp
+        return xp.zeros(n, dtype=getattr(xp, dtype), **({} if self.device is None else {"device": self.device}))
+
     def collisions(self, x):
         """Per env, the robot pairs closer than ``min_separation`` (0 without a separation)."""
         s = self.min_separation
         B, N = x.shape[:2]
         if s is None or N < 2:
-            return np.zeros(B, dtype=np.int64)
+            return self.zeros(B)
         d = x[:, :, None, :2] - x[:, None, :, :2]
         close = (d * d).sum(-1) < s * s
+        if self.device is not None:
+            return self.xp.triu(close.long(), 1).sum((1, 2))
         return np.triu(close, 1).sum((1, 2)).astype(np.int64)
 
-    def links(self, x) -> np.ndarray:
+    def links(self, x):
         """``(B, N, N)`` bools: robots ``i`` and ``j`` share a group (connected within ``comm_radius``)."""
         N = self.n
         d = x[:, :, None, :2] - x[:, None, :, :2]
         A = (d * d).sum(-1) <= self.comm_radius**2
+        f32 = self.xp.float32
         for _ in range(max(0, math.ceil(math.log2(N)))):  # transitive closure: paths of length <= 2^k
-            A = np.matmul(A.astype(np.float32), A.astype(np.float32)) > 0
+            A = (A.to(f32) @ A.to(f32) > 0) if self.device is not None else np.matmul(A.astype(f32), A.astype(f32)) > 0
         return A
 
 
@@ -151,15 +159,15 @@ class Sensing:
         self.model, self.robots, self.grid = model, model.robots, model.grid
         self.dt, self.n = cfg.dt, cfg.n_robots
         self.mode = "window" if cfg.n_robots == 1 and not cfg.ROBOT_INFO else cfg.sharing
-        if self.mode != "window" and model.device is not None:
-            raise ValueError(f"a team ({cfg.n_robots} robots, sharing={cfg.sharing!r}) runs on the numpy backend: "
-                             f"use device=None, got device={model.device!r}")
+        self.torch = model.device is not None
         self._cells = self.grid.shape[0] * self.grid.shape[1]
         self.want_cells = cfg.field is not None
 
     def team_map(self, q):
         """The team's clarity map: ``q`` itself, or (``sharing="range"``) the robots' cell-wise maximum."""
-        return q.max(axis=1) if self.mode == "range" else q
+        if self.mode != "range":
+            return q
+        return q.amax(dim=1) if self.torch else q.max(axis=1)
 
     def sense(self, state, Q) -> Sensed:
         """One exact clarity step of the map(s) from the robots at ``state.x`` with decay ``Q`` (a number
@@ -176,20 +184,23 @@ class Sensing:
 
     def _fuse(self, q, q_target, x, Q):
         """Fused sensing (numpy): the maps after the step, ``(B, N)`` gains and the measured cells."""
-        N, dt = self.n, self.dt
+        N, dt, torch = self.n, self.dt, self.torch
+        xp = self.robots.xp
         B = len(x)
         sensing, bins = [], []  # per group: its sensing entry; its robots' gain bins (and, "range", own maps)
         maps_Q = Q  # the decay of every map: a number, or the team's map (repeated per robot for "range")
-        if np.ndim(Q):
-            Q = np.ascontiguousarray(Q)
-            maps_Q = np.repeat(Q, N, axis=0) if self.mode == "range" else Q
+        is_map = getattr(Q, "ndim", 0) > 0
+        if is_map:
+            Q = Q.contiguous() if torch else np.ascontiguousarray(Q)
+            if self.mode == "range":
+                maps_Q = Q.repeat_interleave(N, 0) if torch else np.repeat(Q, N, axis=0)
         if self.mode == "range":
             A = self.robots.links(x)
             q = _merge_by_max(q, A)
             maps = q.reshape(B * N, *self.grid.shape)
-            b, i, j = np.nonzero(A)  # robot j measures robot i's map
+            b, i, j = A.nonzero(as_tuple=True) if torch else np.nonzero(A)  # robot j measures robot i's map
             for _, sensor, _, robots in self.robots.groups:
-                sel = np.flatnonzero(np.isin(j, robots))
+                sel = _flatnonzero(xp.isin(j, self._on(robots)))
                 b_, i_, j_ = b[sel], i[sel], j[sel]
                 sensing.append((x[b_, j_], sensor, b_ * N + i_))
                 mine = i_ == j_  # a robot's gain is counted on its own map, the same cells as the team's
@@ -197,30 +208,39 @@ class Sensing:
         else:
             maps = q
             for (_, sensor, idx, _), (rows, bn) in zip(self.robots.groups, self._global_rows(B)):
-                sensing.append((x[:, idx].reshape(-1, self.robots.state_dim), sensor, rows))
+                sensing.append((x[:, self.robots._at(idx)].reshape(-1, self.robots.state_dim), sensor, rows))
                 bins.append((bn, None, None))
         out, seen = fuse_clarity_map(maps, maps_Q, sensing, self.grid, dt, return_seen=True)
         cells = self._measured_cells(sensing, seen) if self.want_cells else None
-        gain = np.zeros(B * N)
+        gain = self.robots.zeros(B * N, "float64")
         flat_q, flat_out, flat_t = maps.reshape(-1), out.reshape(-1), q_target.reshape(-1)
-        flat_Q = Q.reshape(-1) if np.ndim(Q) else None
+        flat_Q = Q.reshape(-1) if is_map else None
         for (k, idx, g, total), (bn, mine, off) in zip(seen, bins):
             if mine is None:
                 at = idx  # the same cell of the team's target and decay
             else:
-                keep = np.flatnonzero(mine[k])
+                keep = _flatnonzero(mine[k])
                 k, idx, g, total = k[keep], idx[keep], g[keep], total[keep]
                 at = idx - off[k]
             # before - after: the deficit the step removed beyond the decay; the robot's share of the cell's
             # rate of it (total >= g > 0)
             qt = flat_t[at]
-            before = _sub_clip(qt, clarity_decay(flat_q[idx], Q if flat_Q is None else flat_Q[at], dt))
+            decayed = clarity_decay(flat_q[idx], Q if flat_Q is None else flat_Q[at], dt)
+            if torch:
+                share = g / total * ((qt - decayed).clamp_(min=0.0) - (qt - flat_out[idx]).clamp_(min=0.0))
+                gain.index_add_(0, bn[k], share)
+                continue
+            before = _sub_clip(qt, decayed)
             after = _sub_clip(qt, flat_out[idx])
             share = g / total
             share *= before - after if before.dtype != after.dtype else np.subtract(before, after, out=before)
             gain += np.bincount(bn[k], weights=share, minlength=B * N)
         gain /= self._cells
         return out.reshape(q.shape), gain.reshape(B, N), cells
+
+    def _on(self, a):
+        """An index array on the model's backend."""
+        return a if not self.torch else self.robots.xp.as_tensor(np.array(a), device=self.robots.device)
 
     def _global_rows(self, B):
         """Per group, for ``B`` teams sharing one map each: every robot's map (team) and gain bin
@@ -235,7 +255,7 @@ class Sensing:
                 bn = rows * self.n + np.tile(robots, B)
                 rows.setflags(write=False)
                 bn.setflags(write=False)
-                out.append((rows, bn))
+                out.append((self._on(rows), self._on(bn)))
             cache[B] = out
         return cache[B]
 
@@ -264,18 +284,27 @@ def _sub_clip(qt, v):
     return np.maximum(v, 0.0, out=v)
 
 
+def _flatnonzero(a):
+    """Indices of the true entries of a 1-D bool array, numpy or torch."""
+    return np.flatnonzero(a) if isinstance(a, np.ndarray) else a.nonzero()[:, 0]
+
+
 def _merge_by_max(q, A):
     """Every robot's map ``q (B, N, nx, ny)`` replaced by the cell-wise maximum over its group (``A``)."""
     N = q.shape[1]
     linked = (A.sum(2) > 1).any(1)  # teams where some robot has a partner
     if not linked.any():
         return q
-    out = q.copy()
-    rows = np.flatnonzero(linked)
+    torch = not isinstance(q, np.ndarray)
+    out = q.clone() if torch else q.copy()
+    rows = _flatnonzero(linked)
     sub, links = q[rows], A[rows]
-    merged = sub.copy()
+    merged = sub.clone() if torch else sub.copy()
     for j in range(N):
         m = links[:, :, j, None, None]
-        np.maximum(merged, np.where(m, sub[:, j : j + 1], merged), out=merged)
+        if torch:
+            merged = merged.maximum(merged.where(~m, sub[:, j : j + 1]))
+        else:
+            np.maximum(merged, np.where(m, sub[:, j : j + 1], merged), out=merged)
     out[rows] = merged
     return out

@@ -122,7 +122,8 @@ class ClarityCoverageTeamVectorEnv(ModelVectorEnv):
 
     Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.base.ModelVectorEnv`.
     ``dtype``: the maps' float type, ``"float32"`` (default) or ``"float64"`` (bitwise parity with single
-    envs); numpy only. ``env_configs``: per-env ``start``, ``heading``, ``target``, ``target_kwargs``, ``q0``,
+    envs). ``device=``: torch tensors on that device (the same model; a ``field`` stays on numpy).
+    ``env_configs``: per-env ``start``, ``heading``, ``target``, ``target_kwargs``, ``q0``,
     ``split``.
     """
 
