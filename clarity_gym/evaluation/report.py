@@ -20,24 +20,50 @@ if TYPE_CHECKING:
 __all__ = ["CsvWriter", "default_metric", "format_table", "plot_metric", "write_csv"]
 
 
-def default_metric(result: EvaluationResult) -> str:
-    """The metric a plot shows unless told: ``mean_error`` (mean(q - q_T)), else ``mean_deficit``, where
-    recorded; else ``return``."""
-    return next((m for m in SUMMARY_METRICS if m in result.metric_names), "return")
+def default_metric(result: EvaluationResult, metrics=None) -> str:
+    """The metric a plot shows unless told: the first of ``metrics`` (what the table summarises), else the
+    task's first headline metric (``result.headline``; else ``mean_error``, ``mean_deficit``) recorded, else
+    ``return``."""
+    if metrics:
+        return metrics[0]
+    return next((m for m in (result.headline or SUMMARY_METRICS) if m in result.metric_names), "return")
 
 
-def _cell(v) -> str:
+def _cell(v, flat: bool = False) -> str:
     if isinstance(v, tuple):
-        return f"{v[0]:+.4f} ± {v[1]:.4f}"
+        return f"{v[0]:+.4f}" if flat else f"{v[0]:+.4f} ± {v[1]:.4f}"
     return f"{v:.2f}" if isinstance(v, float) else str(v)
 
 
+def _no_spread(v, seeds) -> bool:
+    """Whether ``v`` is a (mean, half-width) cell over two or more seeds that all gave the same value."""
+    return isinstance(v, tuple) and isinstance(seeds, int) and seeds > 1 and v[1] == 0
+
+
 def format_table(rows: list[dict]) -> str:
-    """A fixed-width text table of :func:`summary_rows`; ``a ± b`` is the mean and 95% CI half-width."""
+    """A fixed-width text table of :func:`summary_rows` (or :func:`paired_differences`); ``a ± b`` is the
+    mean and 95% CI half-width over the seeds. A value that every seed gave alike has no CI: it reads
+    ``a (all equal)``, and a row where that holds for every value reads ``N identical runs`` in its ``seeds``
+    column and shows the values alone."""
     if not rows:
         return "(no finished runs)"
     cols = [c for c in rows[0] if c != "policy"]
-    table = [["policy", *cols]] + [[r["policy"], *(_cell(r[c]) for c in cols)] for r in rows]
+    table = [["policy", *cols]]
+    for r in rows:
+        seeds = r.get("seeds")
+        cis = [c for c in cols if isinstance(r[c], tuple)]
+        same = bool(cis) and all(_no_spread(r[c], seeds) for c in cis)
+        cells = []
+        for c in cols:
+            if same and c == "seeds":
+                cells.append(f"{seeds} identical runs")
+            elif same:
+                cells.append(_cell(r[c], flat=True))
+            elif _no_spread(r[c], seeds):
+                cells.append(f"{_cell(r[c], flat=True)} (all equal)")
+            else:
+                cells.append(_cell(r[c]))
+        table.append([r["policy"], *cells])
     widths = [max(len(line[i]) for line in table) for i in range(len(cols) + 1)]
     lines = [
         "  ".join(s.ljust(w) if i == 0 else s.rjust(w) for i, (s, w) in enumerate(zip(line, widths))) for line in table
@@ -49,20 +75,26 @@ def format_table(rows: list[dict]) -> str:
 class CsvWriter:
     """Long-format CSV written run by run: one row per (policy, seed, step) with every recorded metric.
 
-    The file is created at the first :meth:`add` (header: that run's metrics); each run is written whole
+    The file is created at the first :meth:`add` (header: that run's metrics, those of ``first``, e.g. the
+    task's headline metrics, leading); each run is written whole
     in one write (Ctrl-C and SIGTERM held meanwhile, :func:`~clarity_gym._signals.held_signals`) and
     flushed, so whatever stops an evaluation leaves the finished runs in it and no part of another. Use as
     a context manager or :meth:`close`.
     """
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, first=()):
         self.path = Path(path)
         self.runs = 0
+        self.first = tuple(first)
         self._file = self._names = None
 
     def add(self, record) -> None:
         header = self._file is None
-        names = list(record.metrics) if header else self._names
+        if header:
+            lead = [m for m in self.first if m in record.metrics]
+            names = [*lead, *(m for m in record.metrics if m not in lead)]
+        else:
+            names = self._names
         buf = io.StringIO()
         writer = csv.writer(buf)
         if header:
@@ -91,12 +123,13 @@ class CsvWriter:
         self.close()
 
 
-def write_csv(result: EvaluationResult, path: Path) -> Path:
-    """The :class:`CsvWriter` file of every run of ``result``, in their order; written next to ``path``
-    and moved over it, so an existing file is replaced whole or not at all."""
+def write_csv(result: EvaluationResult, path: Path, first=None) -> Path:
+    """The :class:`CsvWriter` file of every run of ``result``, in their order (columns ``first``, default
+    ``result.headline``, leading); written next to ``path`` and moved over it, so an existing file is
+    replaced whole or not at all."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    with CsvWriter(tmp) as w:
+    with CsvWriter(tmp, result.headline if first is None else first) as w:
         for r in result.runs:
             w.add(r)
     os.replace(tmp, path)
@@ -104,8 +137,8 @@ def write_csv(result: EvaluationResult, path: Path) -> Path:
 
 
 def plot_metric(result: EvaluationResult, path: Path, metric: str | None = None) -> Path:
-    """PNG of ``metric`` (default ``mean_error``, i.e. mean(q - q_T), when recorded) against time: mean over
-    seeds with a 95% CI band, one line per policy."""
+    """PNG of ``metric`` (default :func:`default_metric`: the task's first headline metric) against time:
+    mean over seeds with a 95% CI band, one line per policy."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -46,8 +46,11 @@ def student_t_975(df: int) -> float:
 
 
 def mean_ci(values) -> tuple[float, float]:
-    """Mean and half-width of the 95% t confidence interval of the mean (0 for a single value)."""
+    """Mean and half-width of the 95% t confidence interval of the mean (exactly 0 for a single value or
+    values that are all equal)."""
     v = np.asarray(values, dtype=np.float64)
+    if len(v) and np.all(v == v[0]):
+        return float(v[0]), 0.0
     m = float(v.mean())
     if len(v) < 2:
         return m, 0.0
@@ -78,10 +81,11 @@ def ratio_ci(values, reference) -> tuple[float, float]:
 
 def summary_rows(result: EvaluationResult, metrics=None) -> list[dict]:
     """Per policy: final and time-averaged value (mean, 95% CI half-width over seeds) of each summary
-    metric (``metrics``; default ``mean_error``, ``mean_deficit`` where the env reports them), the final
-    return, mean steps, and wall time. An unrecorded metric raises ``ValueError`` naming it."""
+    metric (``metrics``; default the task's headline metrics, ``result.headline``, else ``mean_error``,
+    ``mean_deficit`` where recorded), the final return, mean steps, and wall time. An unrecorded metric
+    raises ``ValueError`` naming it."""
     if metrics is None:
-        names = [m for m in SUMMARY_METRICS if m in result.metric_names]
+        names = [m for m in (result.headline or SUMMARY_METRICS) if m in result.metric_names]
     else:
         names = list(metrics)
         bad = [m for m in names if result.runs and m not in result.metric_names]
