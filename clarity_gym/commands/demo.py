@@ -10,15 +10,21 @@ from .._signals import stops_cleanly
 
 
 def add_parser(sub):
-    p = sub.add_parser("demo", help="headless demo rollout: print metrics, write a PNG frame")
+    p = sub.add_parser(
+        "demo",
+        help="headless demo rollout: print metrics, write a PNG frame",
+        description="Run one headless episode of an env id with a lawnmower sweep (or --policy), print its "
+        "metrics and write its last frame as frame.png; --record also writes the whole episode as a GIF or video.",
+    )
     p.add_argument("--env", default="ClarityCoverage-v0", help="env id (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=None, help="steps to run (default: the whole episode)")
-    p.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default: %(default)s)")
+    p.add_argument("--steps", type=int, default=None, metavar="N", help="steps to run (default: the whole episode)")
+    p.add_argument("--out", type=Path, default=Path("outputs/demo"), metavar="DIR",
+                   help="output folder (default: %(default)s)")
     p.add_argument("--policy", default=None, metavar="SPEC", help="a registered policy instead of the sweep, e.g. team-greedy")
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
                    help="also record the episode's frames to PATH: .gif, or .mp4 (needs imageio-ffmpeg)")
-    p.add_argument("--fps", type=int, default=30, help="frames per second of --record (default: %(default)s)")
+    p.add_argument("--fps", type=int, default=30, metavar="N", help="frames per second of --record (default: %(default)s)")
     p.set_defaults(func=run)
 
 

@@ -14,23 +14,34 @@ VEHICLES = {"single_integrator": "ClarityPerceive-v0", "dubins": "ClarityPerceiv
 
 
 def add_parser(sub):
-    p = sub.add_parser("perceive", help="perceivability oracle (HJB): domain, V(0, x0, q0), HJB closed loop")
-    p.add_argument("--vehicle", choices=sorted(VEHICLES), default="single_integrator")
-    p.add_argument("--q-star", type=float, default=None, help="target clarity (default: the env's, 0.7)")
-    p.add_argument("--grid", default=None, help="state nodes, e.g. 101x101 or 41x41x24 (default per vehicle)")
-    p.add_argument("--q-points", type=int, default=None, help="clarity nodes (default per vehicle)")
-    p.add_argument("--dt", type=float, default=None,
+    p = sub.add_parser(
+        "perceive",
+        help="perceivability oracle (HJB): domain, V(0, x0, q0), HJB closed loop",
+        description="Solve the perceivability oracle (the HJB equation of the clarity task) for a ClarityPerceive "
+        "env, print V(0, x0, q0), the perceivability domain and the HJB-optimal closed loop, and write a PNG of "
+        "the minimum perceivable initial clarity and an .npz of the value at t = 0. Solves are cached. "
+        "Details: docs/oracle.md.",
+    )
+    p.add_argument("--vehicle", choices=sorted(VEHICLES), default="single_integrator",
+                   help="single_integrator (ClarityPerceive-v0) or dubins (ClarityPerceiveDubins-v0) "
+                   "(default: %(default)s)")
+    p.add_argument("--q-star", type=float, default=None, metavar="Q", help="target clarity (default: the env's, 0.7)")
+    p.add_argument("--grid", default=None, metavar="SHAPE",
+                   help="state nodes, e.g. 101x101 or 41x41x24 (default per vehicle)")
+    p.add_argument("--q-points", type=int, default=None, metavar="N", help="clarity nodes (default per vehicle)")
+    p.add_argument("--dt", type=float, default=None, metavar="S",
                    help="solver time step, s (default: 0.05; Dubins: heading spacing / (turn steps * max turn rate))")
-    p.add_argument("--turn-steps", type=int, default=1,
+    p.add_argument("--turn-steps", type=int, default=1, metavar="N",
                    help="Dubins: steps of dt a turn is held, landing on the next heading node (default: %(default)s)")
-    p.add_argument("--beam", type=int, default=0,
+    p.add_argument("--beam", type=int, default=0, metavar="WIDTH",
                    help="closed loop by a beam-search plan of this width (0: two-step lookahead; default: %(default)s)")
-    p.add_argument("--interpolation", choices=["cubic", "linear", "quintic"], default="cubic")
-    p.add_argument("--controls-per-axis", type=int, default=3, help="control grid per axis (default: %(default)s)")
-    p.add_argument("--cache-dir", type=Path, default=None, help="oracle cache (default: $CLARITY_GYM_CACHE or ~/.cache/clarity_gym)")
+    p.add_argument("--interpolation", choices=["cubic", "linear", "quintic"], default="cubic",
+                   help="interpolation of the value between grid nodes (default: %(default)s)")
+    p.add_argument("--controls-per-axis", type=int, default=3, metavar="N", help="control grid per axis (default: %(default)s)")
+    p.add_argument("--cache-dir", type=Path, default=None, metavar="DIR", help="oracle cache (default: $CLARITY_GYM_CACHE or ~/.cache/clarity_gym)")
     p.add_argument("--no-cache", action="store_true", help="always solve, store nothing")
     p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=8")
-    p.add_argument("--out", type=Path, default=Path("outputs/perceive"), help="output folder (default: %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("outputs/perceive"), metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 

@@ -1,7 +1,7 @@
 """``clarity-gym sweep SPEC.toml``: policies over a grid (or random draws) of env config keys and policy
 options, every cell on the same seeds, here or on Ray; one tidy table (``sweep.csv``, and
 ``sweep.parquet`` when pyarrow is installed) that a re-run resumes, a summary table and plots.
-The spec format is in :mod:`clarity_gym.evaluation.sweep`."""
+The spec format and the outputs: docs/scale.md."""
 
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ def add_parser(sub):
         help="policies over a grid or random draws of env and policy options: resumable table, plots",
         description=__doc__.split("\n\n")[0].replace("``", "'"),
     )
-    p.add_argument("spec", type=Path, help="the sweep's TOML file")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: outputs/sweep/<spec name>)")
+    p.add_argument("spec", type=Path, metavar="SPEC.toml", help="the sweep's TOML file (format: docs/scale.md)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: outputs/sweep/<spec name>)")
     add_ray_option(p)
     add_max_runs_option(p, "cells x seeds, counting those already in the table")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")

@@ -19,15 +19,15 @@ def add_parser(sub):
     )
     p.add_argument("--env", default="ClarityCoverageDecay-v0", help="env id (default: %(default)s)")
     p.add_argument("--algo", default="ppo", choices=["ppo", "sac"], help="algorithm (default: %(default)s)")
-    p.add_argument("--steps", type=int, default=1_000_000,
+    p.add_argument("--steps", type=int, default=1_000_000, metavar="N",
                    help="env steps, rounded to the nearest whole number (at least one) of PPO rollouts "
                         "(n_envs x n_steps) or SAC rounds (n_envs x train_freq) (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
     p.add_argument(
-        "--out", type=Path, default=None, help="output folder (default: runs/<algo>_<env>_s<seed>)"
+        "--out", type=Path, default=None, metavar="DIR", help="output folder (default: runs/<algo>_<env>_s<seed>)"
     )
     p.add_argument(
-        "--hyperparams", type=Path, default=None, help="TOML file of hyper-parameters (default: the package's)"
+        "--hyperparams", type=Path, default=None, metavar="PATH", help="TOML file of hyper-parameters (default: the package's)"
     )
     p.add_argument(
         "--set",
@@ -39,12 +39,13 @@ def add_parser(sub):
     p.add_argument(
         "--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=20"
     )
-    p.add_argument("--checkpoint-every", type=int, default=250_000,
+    p.add_argument("--checkpoint-every", type=int, default=250_000, metavar="N",
                    help="env steps between checkpoints, 0: none; else at least n_envs (default: %(default)s)")
     p.add_argument(
         "--save-to",
         type=Path,
         default=None,
+        metavar="PATH",
         help="also write the policy file (weights and plain data, no code; same actions) here (.safetensors)",
     )
     p.add_argument("--shield", nargs="*", default=None, metavar="KEY=VALUE",
