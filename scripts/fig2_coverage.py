@@ -131,10 +131,11 @@ def main(argv=None) -> int:
     for spec, r in results.items():
         f = facts[spec] = curve_facts(r["t"], r["mean_error"])
         span = f"{f['time_in_band']:.1f} s in [{f['band_span'][0]:.1f}, {f['band_span'][1]:.1f}]" if f["band_span"] else "never"
+        first = f"{f['first_zero']:6.1f} s" if np.isfinite(f["first_zero"]) else "   never"
         print(
             LABELS.get(spec, spec).ljust(22)
             + "".join(f"{f['at'][ts]:+10.4f}" for ts in REPORT_TIMES)
-            + f"   {f['first_zero']:6.1f} s   {f['max']:+.4f} ({f['t_max']:.1f})   {span}"
+            + f"   {first}   {f['max']:+.4f} ({f['t_max']:.1f})   {span}"
         )
     png = args.out / "fig2_coverage.png"
     plot(results, png)

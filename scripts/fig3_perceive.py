@@ -4,7 +4,7 @@ Solves the perceivability oracle (eq. HJB, HJB_bc; cached on disk) for the singl
 (``ClarityPerceive-v0``, |u_i| <= 2) and the Dubins boat (``ClarityPerceiveDubins-v0``, v = 2,
 |u| <= 1), drives both from (-2, -2), q0 = 0 with the HJB-optimal policy (eq. hjb_u), by a beam-search
 plan scored by V (``--beam``, default 1000) and by the two-step lookahead, and prints, per vehicle,
-V(0, x0, q0), both closed-loop q(T) in the env and the solve time. Writes the figure (trajectories: the
+V(0, x0, q0), both closed-loop q(T) in the env and the solve time (or that the value came from the cache). Writes the figure (trajectories: the
 plans):
 (a) the single integrator's minimum perceivable q0 over x for q* = 0.7, T = 10 s (the domain is the
 states above that surface) and (a') the same at a q* where the domain is non-trivial from q0 = 0,
@@ -85,8 +85,8 @@ def main(argv=None) -> dict:
         print(f"{name:17s} grid {vf.grid.shape}, dt {vf.dt:.3g} s{f', turns held {turns} steps' if turns > 1 else ''}: "
               f"V(0, x0, q0) = {v0:.4f} ({'>=' if v0 >= cfg.q_star else '<'} q* = {cfg.q_star}); closed-loop q(T) = "
               f"{results[name]['qT']:.4f} by a beam-{args.beam} plan ({plan_s:.1f} s), {q_look:.4f} by the two-step "
-              f"lookahead ({'reached' if results[name]['qT'] >= cfg.q_star else 'missed'}); solve {solve_s:.1f} s"
-              f"{' (from cache)' if vf.info.get('cached') else ''}")
+              f"lookahead ({'reached' if results[name]['qT'] >= cfg.q_star else 'missed'}); "
+              + (f"value from the cache ({wall:.1f} s)" if vf.info.get("cached") else f"solved in {solve_s:.1f} s"))
 
     si = results["single integrator"]
     vf, cfg = si["vf"], si["cfg"]
@@ -135,7 +135,8 @@ def main(argv=None) -> dict:
     fig.savefig(args.out, dpi=110)
     plt.close(fig)
     print(f"wrote {args.out}")
-    return {k: {"v0": r["v0"], "qT": r["qT"], "solve_time": r["vf"].info["solve_time"]} for k, r in results.items()}
+    return {k: {"v0": r["v0"], "qT": r["qT"], "cached": bool(r["vf"].info.get("cached")),
+                "solve_time": r["vf"].info["solve_time"]} for k, r in results.items()}
 
 
 if __name__ == "__main__":

@@ -282,7 +282,10 @@ def test_fig2_reproduces_the_papers_ordering(tmp_path, capsys):
     assert abs(C["at"][25.0]) < 0.05 and C["band_span"][0] < 30 < C["band_span"][1]
     assert B["max"] > 0.15 and B["max"] > 2 * C["max"]
     assert A["max"] < -0.1 and all(A["at"][t] < min(B["at"][t], C["at"][t]) for t in (10.0, 25.0, 50.0))
-    assert "t=50s" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "t=50s" in out and "nan" not in out
+    greedy = next(line for line in out.splitlines() if line.startswith("A: greedy"))
+    assert greedy.count("never") == 2  # it never reaches mean(q - q_T) >= 0, nor the band around 0
 
 
 def test_smc_benchmark_runs(capsys):

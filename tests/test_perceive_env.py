@@ -171,13 +171,21 @@ def test_fig3_script_small(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("fig3_perceive", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    res = mod.main(["--si-grid", "21x21", "--si-q-points", "11", "--dubins-grid", "13x13x8", "--dubins-q-points", "6",
-                    "--dt", "0.2", "--beam", "50", "--no-cache", "--no-progress", "--out", str(tmp_path / "fig3.png")])
+    argv = ["--si-grid", "21x21", "--si-q-points", "11", "--dubins-grid", "13x13x8", "--dubins-q-points", "6",
+            "--dt", "0.2", "--beam", "50", "--cache-dir", str(tmp_path / "cache"), "--no-progress",
+            "--out", str(tmp_path / "fig3.png")]
+    res = mod.main(argv)
     assert (tmp_path / "fig3.png").stat().st_size > 20_000
     assert set(res) == {"single integrator", "Dubins boat"}
     for r in res.values():
-        assert 0.0 < r["qT"] < 1.0 and 0.0 < r["v0"] < 1.0
-    assert "closed-loop q(T)" in capsys.readouterr().out
+        assert 0.0 < r["qT"] < 1.0 and 0.0 < r["v0"] < 1.0 and not r["cached"]
+    out = capsys.readouterr().out
+    assert "closed-loop q(T)" in out and out.count("solved in") == 2 and "cache" not in out
+    # the second run solves nothing: it says where the value came from, not a solve time
+    again = mod.main(argv)
+    assert all(r["cached"] for r in again.values())
+    out = capsys.readouterr().out
+    assert out.count("value from the cache") == 2 and "solved in" not in out
 
 
 def test_env_integrates_the_rate_along_a_step_that_crosses_the_square_edge():
