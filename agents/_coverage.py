@@ -46,8 +46,13 @@ class CoverageSetup:
 
     @classmethod
     def from_config(cls, config, where: str = "policy") -> "CoverageSetup":
+        from .base import wrong_env
+
+        needs = "a one-robot coverage env (ClarityCoverage-v0, ClarityCoverageDecay-v0, ClarityFieldDecay-v0)"
         if config is None or not hasattr(config, "grid_shape"):
-            raise ValueError(f"{where} needs a coverage env config (grid_shape, bounds, dt, ...), got {config!r}")
+            raise wrong_env(where, needs, config)
+        if hasattr(config, "robot_config"):
+            raise wrong_env(where, needs, config, " (a team env: use a team-* policy)")
         grid = getattr(config, "grid", None) or Grid(config.grid_shape, config.bounds)
         if hasattr(config, "make_sensor"):
             centre = grid.low[None] * 0.5 + grid.high[None] * 0.5

@@ -30,6 +30,13 @@ __all__ = [
 ]
 
 
+def wrong_env(where: str, needs: str, config, hint: str = "") -> ValueError:
+    """The one-line error of a policy made in an env of another task: ``where`` needs ``needs``, and the
+    env's config class (never its values) with an optional ``hint``."""
+    got = "an env without a config" if config is None else f"a {type(config).__name__}"
+    return ValueError(f"{where} needs {needs}, got {got}{hint}")
+
+
 class Policy:
     """Base class: subclasses implement :meth:`act` on batches and, if stateful, :meth:`initial_state`.
 

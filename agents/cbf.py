@@ -26,7 +26,7 @@ from clarity_gym.envs.landing.cbf import (
     solve_cbf_qp,
 )
 
-from .base import Policy
+from .base import Policy, wrong_env
 from .options import parse_options
 
 __all__ = [
@@ -82,7 +82,7 @@ class NominalLandingPolicy(Policy):
     def __init__(self, observation_space, action_space, config: LandingConfig | None = None, gains: NominalGains | dict | None = None):
         super().__init__(observation_space, action_space, config if config is not None else LandingConfig())
         if not isinstance(self.config, LandingConfig):
-            raise ValueError(f"{type(self).__name__} needs a LandingConfig, got {type(self.config).__name__}")
+            raise wrong_env(self.name, "a ClarityLanding env (a LandingConfig)", self.config)
         self.gains = gains if isinstance(gains, NominalGains) else NominalGains(**(gains or {}))
         self.dynamics = self.config.make_dynamics()
         G = np.asarray(self.dynamics.from_rotor_thrusts(np.eye(2))).T

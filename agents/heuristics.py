@@ -17,7 +17,7 @@ import numpy as np
 from clarity_gym.dynamics import wrap_angle
 from clarity_gym.envs.perceive import PerceiveConfig
 
-from .base import Policy
+from .base import Policy, wrong_env
 from .options import option_number, parse_options
 
 __all__ = ["FlyAndStay", "make_fly_and_stay"]
@@ -39,7 +39,7 @@ class FlyAndStay(Policy):
                  gain: float = 5.0):
         super().__init__(observation_space, action_space, config)
         if not isinstance(config, PerceiveConfig):
-            raise ValueError(f"fly-and-stay needs a ClarityPerceive env (a PerceiveConfig), got {config!r}")
+            raise wrong_env("fly-and-stay", "a ClarityPerceive env (a PerceiveConfig)", config)
         where = "fly-and-stay"
         self.inset = option_number(where, "inset", inset, low=0)
         self.lane = option_number(where, "lane", lane)

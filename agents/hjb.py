@@ -14,7 +14,7 @@ from clarity_gym.envs.perceive import PerceiveConfig
 from clarity_gym.oracle import SolverSettings, ValueFunction, check_depth, solve_task
 
 from .options import parse_options
-from .base import Policy
+from .base import Policy, wrong_env
 
 __all__ = ["HJBPolicy", "make_hjb"]
 
@@ -65,7 +65,7 @@ class HJBPolicy(Policy):
             raise ValueError(f"beam must be an integer >= 0 (0: act by lookahead), got {beam!r}")
         self.beam = int(beam)
         if not isinstance(config, PerceiveConfig):
-            raise ValueError(f"the hjb policy needs a ClarityPerceive env (a PerceiveConfig), got {config!r}")
+            raise wrong_env("hjb", "a ClarityPerceive env (a PerceiveConfig)", config)
         if value_function is None:
             value_function = solve_task(config, state_shape, q_points, settings, controls_per_axis, cache=cache,
                                         cache_dir=cache_dir, progress=progress)

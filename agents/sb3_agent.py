@@ -115,6 +115,11 @@ class SB3Policy(ResidualModel):
         self.env_kwargs = dict(loaded.env_kwargs or {})
         self.residual, self.base = loaded.residual, None
         self._ego_model = None
+        from clarity_gym.residual import VECTOR_KEYS
+
+        if any(k in self.env_kwargs for k in VECTOR_KEYS):
+            raise ValueError(f"{p}: a team model (one robot's policy, trained on {self.env_id}): "
+                             f"use team-{algo}:{p}")
         trained = self._check_task(config)
         mspace = self.model.observation_space
         if _same_space(mspace, observation_space):

@@ -27,7 +27,7 @@ import numpy as np
 from clarity_gym.clarity import steady_state_clarity
 
 from ._coverage import CoverageSetup, require_coverage_dict
-from .base import Policy
+from .base import Policy, wrong_env
 from .ergodic import ErgodicPolicy
 from .options import option_number, parse_options
 
@@ -54,7 +54,7 @@ class TeamPolicy(Policy):
     def __init__(self, observation_space, action_space, config=None):
         super().__init__(observation_space, action_space, config)
         if config is None or not hasattr(config, "robot_config"):
-            raise ValueError(f"{self.where} needs a team env config (ClarityCoverageTeam-v0 or ClarityCoverageTeamDecay-v0), got {type(config).__name__}")
+            raise wrong_env(self.where, "a team env (ClarityCoverageTeam-v0 or ClarityCoverageTeamDecay-v0)", config)
         require_coverage_dict(observation_space, self.where)
         self.n_robots = N = config.n_robots
         self.setups = [CoverageSetup.from_config(config.robot_config(i), self.where) for i in range(N)]

@@ -23,7 +23,7 @@ import numpy as np
 
 from clarity_gym.residual import VECTOR_KEYS, TeamRowsBase
 
-from .base import Policy
+from .base import Policy, wrong_env
 from .options import parse_options
 from .sb3_agent import OBS_FIELDS, ResidualModel, _same_space, config_differences
 
@@ -42,7 +42,7 @@ class TeamSB3Policy(ResidualModel):
         if trust not in (True, False):
             raise ValueError(f"{where} option 'trust' must be 0 or 1, got {trust!r}")
         if config is None or not hasattr(config, "robot_config"):
-            raise ValueError(f"{where} needs a team env config (ClarityCoverageTeam-v0 or ClarityCoverageTeamDecay-v0), got {type(config).__name__}")
+            raise wrong_env(where, "a team env (ClarityCoverageTeam-v0 or ClarityCoverageTeamDecay-v0)", config)
         from clarity_gym.envs.team import TeamModel
         from clarity_gym.sb3 import load_policy
 

@@ -258,7 +258,7 @@ def test_options_are_validated():
         make_policy("ergodic-uniform:modes=0", env)
     with pytest.raises(ValueError, match="cap"):
         make_policy("greedy:cap=2", env)
-    with pytest.raises(ValueError, match="coverage env config"):
+    with pytest.raises(ValueError, match="needs a one-robot coverage env"):
         ErgodicPolicy(env.observation_space, env.action_space, None)
 
 

@@ -155,3 +155,31 @@ def test_run_counts_are_checked_before_anything_is_allocated(tmp_path, capsys, n
     spec.write_text('env = "ClarityCoverageDecay-v0"\nmode = "random"\nsamples = 1000000000\nseeds = 1\n'
                     '[policies]\ngreedy = {}\n"ergodic-clarity" = { modes = [3, 4, 5] }\n')
     _fails(capsys, ["sweep", str(spec), *out], "4000000000 cells", "--max-runs")
+
+
+def test_a_config_error_is_one_short_line(tmp_path, capsys):
+    out = ["--out", str(tmp_path / "o"), "--no-progress", "--seeds", "1", "--steps", "2"]
+    line = _fails(capsys, ["evaluate", "--env-kwargs", "foo=1", *out], "'foo'", "not a config key")
+    assert "environment creator" not in line and "kwargs (" not in line
+
+
+@pytest.mark.parametrize("env_id, spec", [
+    ("ClarityLanding-v0", "greedy"),
+    ("ClarityPerceive-v0", "ergodic-clarity"),
+    ("ClarityCoverageTeam-v0", "ergodic-uniform"),
+    ("ClarityCoverage-v0", "hjb"),
+    ("ClarityLanding-v0", "fly-and-stay"),
+    ("ClarityCoverage-v0", "team-greedy"),
+    ("ClarityCoverage-v0", "cbf-qp"),
+    ("ClarityCoverage-v0", "team-ppo:agents/models/ppo_team_decay.safetensors"),
+    ("ClarityCoverageDecay-v0", "ppo:agents/models/ppo_team_decay.safetensors"),
+    ("ClarityCoverage-v0", "ppo:agents/models/ppo_landing.safetensors"),
+])
+def test_a_policy_on_the_wrong_task_is_one_short_line(tmp_path, capsys, env_id, spec):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = spec.replace("agents/models/", f"{root}/agents/models/")
+    out = ["--out", str(tmp_path / "o"), "--no-progress", "--seeds", "1", "--steps", "2"]
+    line = _fails(capsys, ["evaluate", "--env", env_id, "--policies", spec, *out], spec.partition(":")[0])
+    assert len(line) < 250 and "Config(" not in line, line

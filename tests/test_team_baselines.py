@@ -80,7 +80,7 @@ def test_single_robot_baselines_refuse_a_team_env():
     env = gym.make(TEAM)
     with pytest.raises(ValueError, match="team"):
         make_policy("greedy", env)
-    with pytest.raises(ValueError, match="team env config"):
+    with pytest.raises(ValueError, match="needs a team env"):
         make_policy("team-greedy", gym.make("ClarityCoverage-v0"))
     with pytest.raises(ValueError, match="spacing"):
         make_policy("team-greedy:spacing=-1", env)

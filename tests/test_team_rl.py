@@ -54,7 +54,7 @@ def test_the_shared_policy_refuses_another_task(trained):
         make_policy(f"team-ppo:{trained.policy_path}", gym.make(DECAY, horizon=1.0, n_robots=3))
     with pytest.raises(ValueError, match="horizon"):
         make_policy(f"team-ppo:{trained.policy_path}", gym.make(DECAY))
-    with pytest.raises(ValueError, match="team env config"):
+    with pytest.raises(ValueError, match="needs a team env"):
         make_policy(f"team-ppo:{trained.policy_path}", gym.make("ClarityCoverageDecay-v0"))
 
 

@@ -4,13 +4,22 @@ bad one is a single ``error:`` line with exit status 2 (:func:`fail`)."""
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
+#: What ``gym.make`` appends to a ``TypeError`` of an env's constructor (e.g. an unknown config key).
+_GYM_MAKE_TAIL = re.compile(r" was raised from the environment creator for \S+ with kwargs \(.*\)$", re.S)
+
+
+def error_line(message) -> str:
+    """``message`` (an exception or text) as one line, without the tail that ``gym.make`` adds."""
+    return " ".join(_GYM_MAKE_TAIL.sub("", str(message)).split())
+
 
 def fail(message) -> int:
-    """Print ``error: message`` on stderr; the exit status of a usage error, 2."""
-    print(f"error: {message}", file=sys.stderr)
+    """Print ``error: message`` (:func:`error_line`) on stderr; the exit status of a usage error, 2."""
+    print(f"error: {error_line(message)}", file=sys.stderr)
     return 2
 
 
