@@ -1,6 +1,6 @@
 """``clarity-gym evaluate``: run registered policies on the same fixed seeds of an env, headless; print a
-table of final and time-averaged mean(q - q_T) and mean deficit with 95% CIs; write a per-step CSV and a
-PNG of mean(q - q_T) over time."""
+table of the final and time-averaged task metrics with 95% CIs; write a per-step CSV, a PNG of a metric
+over time and the run's run.json."""
 
 from __future__ import annotations
 
@@ -62,9 +62,12 @@ def add_parser(sub):
     p.add_argument(
         "--metrics",
         default=None,
-        help="comma-separated info keys to summarise (default: mean_error,mean_deficit where recorded)",
+        help="comma-separated info keys to summarise (default: the task's headline metrics, its config's "
+        "METRICS: mean_error,mean_deficit for coverage, rmse too with a field, landing_error,min_h,landed for "
+        "landing, q,reached for perceive)",
     )
-    p.add_argument("--metric", default=None, help="metric to plot (default: mean_error when recorded)")
+    p.add_argument("--metric", default=None,
+                   help="metric to plot (default: the first of --metrics, else the task's first headline metric)")
     p.add_argument(
         "--vector",
         action="store_true",
@@ -85,9 +88,10 @@ def add_parser(sub):
         help="also print paired differences (same seeds) of SPEC's time-averaged --paired-metric against "
         "every other policy, with 95%% CIs",
     )
-    p.add_argument("--paired-metric", default="mean_deficit", help="metric of --paired (default: %(default)s)")
+    p.add_argument("--paired-metric", default=None,
+                   help="metric of --paired (default: the first of --metrics, else the task's first headline metric)")
     add_max_runs_option(p, "policies x seeds")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--no-progress", action="store_true", help="hide every progress bar (an HJB policy's solve too)")
     p.set_defaults(func=run)
 
 
@@ -117,6 +121,7 @@ def run(args) -> int:
 
     from agents import POLICIES, policy_factories
     from agents.options import parse_assignments, split_policy_specs
+    from clarity_gym._progress import no_progress
     from clarity_gym._signals import EXIT_STATUS, sigterm_as_ctrl_c, stop_message
     from clarity_gym.distributed import ray_executor, require_ray
     from clarity_gym.evaluation import CsvWriter, evaluate, write_csv
@@ -150,14 +155,16 @@ def run(args) -> int:
             raise ValueError(f"--paired {args.paired!r} is not one of the --policies {specs}")
         metrics = args.metrics.split(",") if args.metrics else None
         required = [*(metrics or []), *([args.metric] if args.metric else []),
-                    *([args.paired_metric] if args.paired is not None else [])]
+                    *([args.paired_metric] if args.paired is not None and args.paired_metric else [])]
         env_kwargs = parse_assignments(args.env_kwargs)
         out = check_out_dir(args.out)
     except ValueError as e:
         return fail(e)
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     csv_path = out / "metrics.csv"
+    run = _RunFiles(out, args, specs, env_kwargs, seeds)
     with contextlib.ExitStack() as stack:
+        stack.enter_context(no_progress(args.no_progress))  # before Ray starts its workers, which inherit it
         try:
             executor = stack.enter_context(ray_executor(args.ray))
         except ValueError as e:
@@ -166,16 +173,18 @@ def run(args) -> int:
         with CsvWriter(csv_path) as csv:
             try:
                 result = evaluate(args.env, policy_factories(specs), seeds, env_kwargs, args.steps, not args.no_progress,
-                                  args.vector, metrics=required, on_run=csv.add, chunk=args.chunk, executor=executor,
-                                  max_runs=None)
+                                  args.vector, metrics=required, on_run=run.on_run(csv), chunk=args.chunk,
+                                  executor=executor, max_runs=None)
             except ValueError as e:  # a bad env override, policy option or metric: say which
                 kept = f" ({csv.runs} finished runs kept in {csv_path})" if csv.runs else ""
+                run.finish("failed", csv.runs)
                 return fail(f"{e}{kept}")
             except KeyboardInterrupt:  # before the first run (building the env or the policies)
                 result = None
             except Exception:
                 if csv.runs:
                     print(f"{csv.runs} finished runs kept in {csv_path}", file=sys.stderr)
+                run.finish("crashed", csv.runs)
                 raise
             finally:
                 term["armed"] = False  # a SIGTERM from here on waits for the table and the plot
@@ -185,9 +194,11 @@ def run(args) -> int:
             return EXIT_STATUS[stopped]
         if executor is not None or result.interrupted:  # in policy and seed order, exactly the result's runs
             write_csv(result, csv_path)
-        failed = _report(args, result, metrics, csv_path, out, seeds)
+        failed = _report(args, result, metrics, csv_path, out, seeds, run)
         if failed is not None:
+            run.finish("failed", len(result.runs))
             return failed
+        run.finish("stopped" if result.interrupted or term["got"] else "finished", len(result.runs))
         if result.interrupted or term["got"]:
             print(f"{stop_message(stopped)}: the table, the CSV and the plot cover the {len(result.runs)} finished "
                   "runs", file=sys.stderr)
@@ -195,7 +206,7 @@ def run(args) -> int:
         return 0
 
 
-def _report(args, result, metrics, csv_path, out, seeds) -> int | None:
+def _report(args, result, metrics, csv_path, out, seeds, run) -> int | None:
     """Print the table (and the paired differences) and write the plot; the exit status of an error."""
     from clarity_gym.evaluation import (
         RELATIVE_CI,
@@ -208,10 +219,12 @@ def _report(args, result, metrics, csv_path, out, seeds) -> int | None:
     )
 
     from . import fail
+    from .runs import RUN_FILE
 
     try:  # the metrics were checked at reset; an entry missing at some step is still named
         rows = summary_rows(result, metrics)
-        paired = paired_differences(result, args.paired, args.paired_metric) if args.paired is not None else None
+        paired_metric = args.paired_metric or default_metric(result, metrics)
+        paired = paired_differences(result, args.paired, paired_metric) if args.paired is not None else None
     except ValueError as e:
         return fail(f"{e} (the runs are in {csv_path})")
     n_steps = max(r.steps for r in result.runs)
@@ -219,7 +232,7 @@ def _report(args, result, metrics, csv_path, out, seeds) -> int | None:
     print("final = at the last step, avg = time average over the episode; ± is the 95% CI half-width over seeds")
     print(format_table(rows))
     if paired is not None:
-        print(f"paired differences of the time-averaged {args.paired_metric} (negative: {args.paired} lower), "
+        print(f"paired differences of the time-averaged {paired_metric} (negative: {args.paired} lower), "
               f"95% CI over seeds; {RELATIVE_CI}")
         print(format_table(paired))
     same = seed_independent_policies(result)
@@ -227,10 +240,43 @@ def _report(args, result, metrics, csv_path, out, seeds) -> int | None:
         keys = randomisable_keys(result.env_id, result.env_kwargs)
         hint = f" (try --env-kwargs {' or '.join(f'{k}=random' for k in keys)})" if keys else ""
         print(f"note: every seed gave the same episode for {same}: this env config does not randomise its episodes{hint}")
-    metric = args.metric or default_metric(result)
+    metric = args.metric or default_metric(result, metrics)
     png_path = plot_metric(result, out / f"{metric}.png", metric)
-    print(f"wrote {csv_path}\nwrote {png_path}")
+    run.files.append(png_path.name)
+    print(f"wrote {csv_path}\nwrote {png_path}\nwrote {out / RUN_FILE}")
     return None
+
+
+class _RunFiles:
+    """This run's ``run.json`` (:mod:`clarity_gym.commands.runs`): written, and the previous run's CSV and
+    PNGs removed, when the first run finishes (so a command that fails before any run leaves the folder as
+    it was); rewritten with the files and status at the end."""
+
+    OUTPUTS = ("metrics.csv", "*.png")
+
+    def __init__(self, out, args, specs, env_kwargs, seeds):
+        self.out, self.files, self.record = out, ["metrics.csv"], None
+        options = {k: (str(v) if hasattr(v, "__fspath__") else v) for k, v in vars(args).items()
+                   if k not in ("func", "command")}
+        self.info = dict(options=options, env_id=args.env, env_kwargs=env_kwargs, policies=list(specs),
+                         seeds={"first": seeds[0], "last": seeds[-1], "count": len(seeds)})
+
+    def on_run(self, csv):
+        """``csv.add``, starting the record before the first run is written."""
+        from .runs import start_run
+
+        def add(record):
+            if self.record is None:
+                self.record = start_run(self.out, "evaluate", self.OUTPUTS, self.files, **self.info)
+            csv.add(record)
+
+        return add
+
+    def finish(self, status: str, runs: int) -> None:
+        from .runs import finish_run
+
+        if self.record is not None:
+            self.record = finish_run(self.out, self.record, self.files, status, runs=runs)
 
 
 #: Config keys that some env configs accept as ``"random"`` (drawn from the episode's seed).

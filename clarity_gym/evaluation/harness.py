@@ -15,7 +15,7 @@ from .._signals import held_signals
 from .chunks import DEFAULT_CHUNK, ChunkResult, RunRecord, plan_chunks, run_local
 from .runner import rollout, scalar_entries
 
-__all__ = ["MAX_RUNS", "EvaluationResult", "RunRecord", "check_runs", "evaluate"]
+__all__ = ["MAX_RUNS", "EvaluationResult", "RunRecord", "check_runs", "evaluate", "task_metrics"]
 
 #: Runs (policies x seeds) an evaluation or a sweep (cells x seeds) does unless told more (``--max-runs``).
 MAX_RUNS = 100_000
@@ -29,6 +29,14 @@ def check_runs(what: str, runs: int, max_runs: int | None, flag: str = "max_runs
                          f"{flag}{' ' if flag.startswith('-') else '='}{runs} to run them")
 
 
+def task_metrics(env) -> tuple[str, ...]:
+    """The headline metrics ``env``'s task declares (its config class's ``METRICS``; the coverage ones,
+    :data:`~.stats.SUMMARY_METRICS`, when it declares none)."""
+    from .stats import SUMMARY_METRICS
+
+    return tuple(getattr(type(getattr(env.unwrapped, "config", None)), "METRICS", SUMMARY_METRICS))
+
+
 @dataclass
 class EvaluationResult:
     env_id: str
@@ -37,6 +45,9 @@ class EvaluationResult:
     env_kwargs: dict
     runs: list[RunRecord] = field(default_factory=list)
     interrupted: bool = False
+    #: The task's headline metrics (:func:`task_metrics`) that the env records: the table's and plot's
+    #: default, and each run's first metrics (so the CSV's first columns).
+    headline: list[str] = field(default_factory=list)
 
     def runs_of(self, policy: str) -> list[RunRecord]:
         return [r for r in self.runs if r.policy == policy]
@@ -121,8 +132,9 @@ def evaluate(
         limits = [x for x in (max_steps, horizon) if x]
         per_run = min(limits) if limits else None
         built = {label: p if hasattr(p, "predict") else p(env) for label, p in policies.items()}
+        recorded = [*scalar_entries(env.reset(seed=seeds[0])[1]), "return"]
+        result.headline = [m for m in task_metrics(env) if m in recorded]
         if metrics:
-            recorded = [*scalar_entries(env.reset(seed=seeds[0])[1]), "return"]
             missing = [m for m in metrics if m not in recorded]
             if missing:
                 raise ValueError(f"metrics {missing} are not recorded by {env_id}; recorded: {recorded}")
@@ -132,6 +144,8 @@ def evaluate(
         def finished(record):
             if (record.policy, record.seed) in seen:
                 raise RuntimeError(f"run {record.policy!r} seed {record.seed} came back twice")
+            lead = [m for m in result.headline if m in record.metrics]  # the headline columns first
+            record.metrics = {**{m: record.metrics[m] for m in lead}, **record.metrics}
             with held_signals():
                 seen.add((record.policy, record.seed))
                 result.runs.append(record)

@@ -75,26 +75,20 @@ def format_table(rows: list[dict]) -> str:
 class CsvWriter:
     """Long-format CSV written run by run: one row per (policy, seed, step) with every recorded metric.
 
-    The file is created at the first :meth:`add` (header: that run's metrics, those of ``first``, e.g. the
-    task's headline metrics, leading); each run is written whole
+    The file is created at the first :meth:`add` (header: that run's metrics); each run is written whole
     in one write (Ctrl-C and SIGTERM held meanwhile, :func:`~clarity_gym._signals.held_signals`) and
     flushed, so whatever stops an evaluation leaves the finished runs in it and no part of another. Use as
     a context manager or :meth:`close`.
     """
 
-    def __init__(self, path: Path, first=()):
+    def __init__(self, path: Path):
         self.path = Path(path)
         self.runs = 0
-        self.first = tuple(first)
         self._file = self._names = None
 
     def add(self, record) -> None:
         header = self._file is None
-        if header:
-            lead = [m for m in self.first if m in record.metrics]
-            names = [*lead, *(m for m in record.metrics if m not in lead)]
-        else:
-            names = self._names
+        names = list(record.metrics) if header else self._names
         buf = io.StringIO()
         writer = csv.writer(buf)
         if header:
@@ -123,13 +117,12 @@ class CsvWriter:
         self.close()
 
 
-def write_csv(result: EvaluationResult, path: Path, first=None) -> Path:
-    """The :class:`CsvWriter` file of every run of ``result``, in their order (columns ``first``, default
-    ``result.headline``, leading); written next to ``path`` and moved over it, so an existing file is
-    replaced whole or not at all."""
+def write_csv(result: EvaluationResult, path: Path) -> Path:
+    """The :class:`CsvWriter` file of every run of ``result``, in their order; written next to ``path``
+    and moved over it, so an existing file is replaced whole or not at all."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    with CsvWriter(tmp, result.headline if first is None else first) as w:
+    with CsvWriter(tmp) as w:
         for r in result.runs:
             w.add(r)
     os.replace(tmp, path)

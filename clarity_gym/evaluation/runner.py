@@ -46,12 +46,12 @@ class Episode:
 
 
 def scalar_entries(info: dict) -> dict[str, float]:
-    """The numeric scalar entries of an ``info`` dict as floats (bools and nested dicts left out)."""
+    """The numeric scalar entries of an ``info`` dict as floats, bools as 0.0 / 1.0 (so a flag's mean over
+    seeds is its share); nested dicts and arrays left out."""
     out = {}
     for k, v in info.items():
-        if isinstance(v, (bool, np.bool_)):
-            continue
-        if isinstance(v, (int, float, np.integer, np.floating)) or (isinstance(v, np.ndarray) and v.size == 1):
+        if isinstance(v, (bool, np.bool_, int, float, np.integer, np.floating)) or (
+                isinstance(v, np.ndarray) and v.size == 1 and v.dtype.kind in "biuf"):
             out[k] = float(v)
     return out
 

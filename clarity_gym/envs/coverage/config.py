@@ -202,6 +202,12 @@ class CoverageConfig:
 
     #: Former keys and their replacements, named by the unknown-key error.
     RENAMED_KEYS = RENAMED_KEYS
+    #: The task's headline metrics, in table order: the ``info`` keys ``clarity-gym evaluate`` summarises and
+    #: plots by default, those the env records (``rmse``: with a ``field``, whose estimate it scores).
+    METRICS = ("rmse", "mean_error", "mean_deficit")
+    #: Keys that only change the distribution of episodes (starts, target maps, prior, split), not what the
+    #: observations and actions mean: a model trained on other values runs, with a warning.
+    DISTRIBUTION_KEYS = RESET_KEYS
 
     # -- the robot axis: one robot (a team config overrides these with its own keys) ---------------
     #: Robots on the map; their map sharing rule, link radius and separation (a team's keys).

@@ -77,6 +77,12 @@ class LandingConfig:
     REWARD_KEYS: ClassVar[frozenset] = frozenset(
         {"landing_bonus", "error_scale", "speed_cost", "time_cost", "safety_cost", "crash_cost", "tracking_cost",
          "tracking_altitude"})
+    #: The task's headline metrics, in table order: the ``info`` keys ``clarity-gym evaluate`` summarises and
+    #: plots by default (``landed`` as 0/1: its mean over seeds is the landed share).
+    METRICS: ClassVar[tuple] = ("landing_error", "min_h", "landed")
+    #: Keys that only change the distribution of episodes (start, site and its prior), not what the
+    #: observations and actions mean: a model trained on other values runs, with a warning.
+    DISTRIBUTION_KEYS: ClassVar[frozenset] = RESET_KEYS
 
     def __post_init__(self):
         for key in ("mass", "inertia", "arm", "gravity"):

@@ -5,7 +5,7 @@ solves exactly the task the env simulates."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 
 from ...config import (
@@ -53,6 +53,13 @@ class PerceiveConfig:
     q_star: float = 0.7  #: target clarity
     reward: str = "gain"  #: "gain" (per-step clarity increase) or "terminal" (q(T) at the last step)
     render_size: int = 400
+
+    #: The task's headline metrics, in table order: the ``info`` keys ``clarity-gym evaluate`` summarises and
+    #: plots by default (``reached`` as 0/1: ``q >= q_star``; at the last step, the success share).
+    METRICS: ClassVar[tuple] = ("q", "reached")
+    #: Keys that only change the distribution of episodes (start, heading, prior clarity, split), not what
+    #: the observations and actions mean: a model trained on other values runs, with a warning.
+    DISTRIBUTION_KEYS: ClassVar[frozenset] = RESET_KEYS
 
     def __post_init__(self):
         b = tuple(check_pair(f"bounds[{i}]", p, **MAGNITUDE) for i, p in enumerate(_pairs("bounds", self.bounds)))
