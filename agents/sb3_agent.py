@@ -5,12 +5,13 @@
 refused unless trusted: ``ppo:PATH,trust=1``.
 
 A model saved by :func:`clarity_gym.training.train` records the env id and config overrides it was
-trained on; the policy checks that the evaluation env is the same task (every config field equal except
-those of :data:`OBS_FIELDS`: ``obs_type``, ``ego_pool``, ``obs_keys``, ``split``) and raises ``ValueError``
-naming the differing fields otherwise (fields that only weight the reward, a config's ``REWARD_KEYS``,
-may differ too). A coverage model trained on ``obs_type="ego"`` also runs in an env
-observing ``"dict"`` (the baselines' observation): the ego observation is computed from the dict one
-(:func:`clarity_gym.envs.coverage.ego_from_dict`).
+trained on; the policy checks that the evaluation env is the same task (:func:`check_task`): every config
+field equal except those of :data:`OBS_FIELDS` (``obs_type``, ``ego_pool``, ``obs_keys``, ``split``) and
+the config class's ``REWARD_KEYS`` (fields that only weight the reward), else ``ValueError`` naming the
+differing fields; fields of its ``DISTRIBUTION_KEYS`` (the start, the site, the target map, the prior:
+what only changes which episodes are drawn) may differ with one :class:`ModelTaskWarning` naming them.
+A coverage model trained on ``obs_type="ego"`` also runs in an env observing ``"dict"`` (the baselines'
+observation): the ego observation is computed from the dict one (:func:`clarity_gym.envs.coverage.ego_from_dict`).
 Actions are SB3's deterministic ``predict``. A residual model (trained with the hyper-parameter
 ``residual = SPEC``) acts as ``clip(base + scale * model)`` (:func:`agents.base.residual_action`), its base
 policy built from the same env by :meth:`SB3Policy.from_env`; the base's recurrent state is this policy's.
@@ -26,7 +27,7 @@ from gymnasium import spaces
 from .base import Policy, make_policy, residual_action
 from .options import parse_options
 
-__all__ = ["ResidualModel", "SB3Policy", "make_ppo", "make_sac", "config_differences"]
+__all__ = ["ModelTaskWarning", "ResidualModel", "SB3Policy", "check_task", "config_differences", "make_ppo", "make_sac"]
 
 
 #: Config fields a model may differ in from its evaluation env: those that only shape the observation
@@ -54,6 +55,32 @@ def config_differences(a, b, ignore=OBS_FIELDS) -> list[str]:
         if not same:
             out.append(f.name)
     return out
+
+
+class ModelTaskWarning(UserWarning):
+    """A model runs on episodes drawn otherwise than in its training env (config ``DISTRIBUTION_KEYS``)."""
+
+
+def check_task(path, env_id, config, trained, ignore=OBS_FIELDS) -> None:
+    """``ValueError`` naming the fields in which ``config`` (the env's) differs from ``trained`` (the
+    model's training env's, of ``env_id``), those of ``ignore`` and the class's ``REWARD_KEYS`` left out;
+    when only fields of the class's ``DISTRIBUTION_KEYS`` differ, one :class:`ModelTaskWarning` naming them."""
+    import warnings
+
+    diff = config_differences(config, trained, ignore)
+    if not diff:
+        return
+    allowed = set(getattr(type(config), "DISTRIBUTION_KEYS", ()))
+    wrong = [k for k in diff if k not in allowed]
+    keys = wrong or diff
+
+    def detail(keys):
+        return ", ".join(f"{k}: env {getattr(config, k)!r} vs model {getattr(trained, k)!r}" for k in keys)
+
+    if wrong:
+        raise ValueError(f"{path}: env config differs from the model's training env ({env_id}) in {detail(keys)}")
+    warnings.warn(f"{path}: the env draws its episodes otherwise than the model's training env ({env_id}) in "
+                  f"{detail(keys)}", ModelTaskWarning, stacklevel=4)
 
 
 class ResidualModel(Policy):
@@ -139,7 +166,7 @@ class SB3Policy(ResidualModel):
             raise ValueError(f"{p}: model action shape {self.model.action_space.shape} != env's {action_space.shape}")
 
     def _check_task(self, config):
-        """The env this policy runs in must be the task the model was trained on (up to :data:`OBS_FIELDS`);
+        """The env this policy runs in must be the task the model was trained on (:func:`check_task`);
         returns the training env's config (``None`` when the model or the env does not say)."""
         if self.env_id is None or config is None or not dataclasses.is_dataclass(config):
             return None
@@ -152,10 +179,7 @@ class SB3Policy(ResidualModel):
         env.close()
         if trained is None or type(trained) is not type(config):
             raise ValueError(f"{self.path}: trained on {self.env_id}, whose config type differs from this env's")
-        diff = config_differences(config, trained)
-        if diff:
-            detail = ", ".join(f"{k}: env {getattr(config, k)!r} vs model {getattr(trained, k)!r}" for k in diff)
-            raise ValueError(f"{self.path}: env config differs from the model's training env ({self.env_id}) in {detail}")
+        check_task(self.path, self.env_id, config, trained)
         return trained
 
     def act(self, observation, state, deterministic: bool = True):

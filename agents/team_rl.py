@@ -6,8 +6,9 @@ policy of the usual contract it answers the joint action: every robot's own obse
 the team env's observation (the baselines' ``dict`` one, or the concatenated robot observations), the
 model acts for each robot, and the actions are stacked ``(B, n_robots, 2)``. ``PATH`` is a policy file
 (``.safetensors``; a pickled SB3 zip only with ``trust=1``), as for ``ppo:PATH``. The env must be the task
-the model was trained on (every config field equal except ``obs_type``, ``ego_pool`` and ``obs_keys``),
-else ``ValueError`` naming the differing fields; the ``dict`` observation must carry the maps of the model's
+the model was trained on (every config field equal except ``obs_type``, ``ego_pool`` and ``obs_keys``;
+the start, target map and prior, ``DISTRIBUTION_KEYS``, with a warning), else ``ValueError`` naming the
+differing fields; the ``dict`` observation must carry the maps of the model's
 ``obs_keys`` (``decay``, ``estimate``), from which the robots' pooled ones are computed. A residual model
 (trained with ``residual = "team-lloyd"``) corrects a team policy: the joint action is
 ``clip(base + scale * model)`` (:func:`clarity_gym.residual.residual_action`); it needs the env's ``dict``
@@ -25,7 +26,7 @@ from clarity_gym.residual import VECTOR_KEYS, TeamRowsBase
 
 from .base import Policy, wrong_env
 from .options import parse_options
-from .sb3_agent import OBS_FIELDS, ResidualModel, _same_space, config_differences
+from .sb3_agent import OBS_FIELDS, ResidualModel, _same_space, check_task
 
 __all__ = ["TeamRowsBase", "TeamSB3Policy", "make_team_ppo", "make_team_sac"]
 
@@ -77,7 +78,7 @@ class TeamSB3Policy(ResidualModel):
 
     def _check_task(self, config):
         """The training env's config (``None`` when the model does not say); ``ValueError`` when this env
-        is another task."""
+        is another task, a warning when it draws other episodes (:func:`agents.sb3_agent.check_task`)."""
         if self.env_id is None:
             return None
         import gymnasium as gym
@@ -89,10 +90,7 @@ class TeamSB3Policy(ResidualModel):
         env.close()
         if type(trained) is not type(config):
             raise ValueError(f"{self.path}: trained on {self.env_id}, whose config type differs from this env's")
-        diff = config_differences(config, trained, ignore=OBS_FIELDS)
-        if diff:
-            detail = ", ".join(f"{k}: env {getattr(config, k)!r} vs model {getattr(trained, k)!r}" for k in diff)
-            raise ValueError(f"{self.path}: env config differs from the model's training env ({self.env_id}) in {detail}")
+        check_task(self.path, self.env_id, config, trained, ignore=OBS_FIELDS)
         return trained
 
     def robot_observations(self, observation) -> dict:
