@@ -181,7 +181,7 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
         centers = grid._centers if xp is np else grid._centers_on(q.device)
         pts = centers[None, i0 : i0 + wx, j0 : j0 + wy]
     else:
-        rows, cols, pts = sensor_windows(grid, r, pos)
+        rows, cols, pts = _window_axes(grid, r, pos)
         win = (arange_like(B, rows)[:, None, None], rows[:, :, None], cols[:, None, :])
     gamma = sensor.information_rate(x[:, None, None, :], pts)  # (B, wx, wy)
     step = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt)
@@ -189,11 +189,27 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
     return (out, win, gamma) if return_rates else out
 
 
-def sensor_windows(grid: Grid, reach: float, pos):
-    """The index windows of :func:`update_clarity_map` around sensing points ``pos (K, 2)``: rows
-    ``(K, wx)`` and columns ``(K, wy)`` of the cells whose centres may lie within ``reach``
-    (``grid.window(reach)`` cells, kept inside the grid), and those centres ``(K, wx, wy, 2)`` (float64,
-    from the grid's axes). numpy arrays or torch tensors."""
+class AxisPoints:
+    """The cell centres of index windows as their two axes, ``px (K, wx, 1)`` and ``py (K, 1, wy)``:
+    ``p[..., 0]`` and ``p[..., 1]`` are those, which broadcast to the window, so a sensor's distance to
+    them (:func:`clarity_gym.sensing._sqdist`) costs ``wx + wy`` subtractions per window instead of
+    ``wx * wy``, with the same values. Sensors with a finite ``reach`` read points only that way."""
+
+    __slots__ = ("px", "py")
+
+    def __init__(self, px, py):
+        self.px, self.py = px, py
+
+    def __getitem__(self, key):
+        if key == (Ellipsis, 0):
+            return self.px
+        if key == (Ellipsis, 1):
+            return self.py
+        raise IndexError(f"window points are read as p[..., 0] and p[..., 1], got p[{key!r}]")
+
+
+def _window_axes(grid: Grid, reach: float, pos):
+    """:func:`sensor_windows` with the centres as :class:`AxisPoints`."""
     xp = namespace(pos)
     wx, wy = grid.window(reach)
     (x_lo, _), (y_lo, _) = grid.bounds
@@ -203,16 +219,24 @@ def sensor_windows(grid: Grid, reach: float, pos):
     rows = i0[:, None] + arange_like(wx, i0)[None]  # (K, wx)
     cols = j0[:, None] + arange_like(wy, j0)[None]  # (K, wy)
     # Cell centres looked up (float64) from the grid's axes: bitwise the one-robot slicing path's centres.
-    # Stored as x and y planes (each read contiguously), seen as (K, wx, wy, 2).
     ax, ay = grid._axes if xp is np else grid._axes_on(pos.device)
-    K = rows.shape[0]
-    if xp is np:
+    return rows, cols, AxisPoints(ax[rows][:, :, None], ay[cols][:, None, :])
+
+
+def sensor_windows(grid: Grid, reach: float, pos):
+    """The index windows of :func:`update_clarity_map` around sensing points ``pos (K, 2)``: rows
+    ``(K, wx)`` and columns ``(K, wy)`` of the cells whose centres may lie within ``reach``
+    (``grid.window(reach)`` cells, kept inside the grid), and those centres ``(K, wx, wy, 2)`` (float64,
+    from the grid's axes). numpy arrays or torch tensors."""
+    rows, cols, axes = _window_axes(grid, reach, pos)
+    K, wx, wy = rows.shape[0], rows.shape[1], cols.shape[1]
+    if isinstance(rows, np.ndarray):
         planes = np.empty((2, K, wx, wy))
-        planes[0] = ax[rows][:, :, None]
-        planes[1] = ay[cols][:, None, :]
+        planes[0], planes[1] = axes.px, axes.py
         return rows, cols, np.moveaxis(planes, 0, -1)
-    planes = xp.stack([ax[rows][:, :, None].expand(K, wx, wy), ay[cols][:, None, :].expand(K, wx, wy)])
-    return rows, cols, planes.movedim(0, -1)
+    import torch
+
+    return rows, cols, torch.stack([axes.px.expand(K, wx, wy), axes.py.expand(K, wx, wy)], -1)
 
 
 def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
@@ -249,7 +273,7 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
             empty = torch.zeros(0, dtype=torch.int64, device=q.device)
             seen.append((empty, empty, empty.double()))
             continue
-        r, c, pts = sensor_windows(grid, sensor.reach, x[:, :2])
+        r, c, pts = _window_axes(grid, sensor.reach, x[:, :2])
         K, wx, wy = len(x), r.shape[1], c.shape[1]
         g = sensor.information_rate(x[:, None, None, :], pts).expand(K, wx, wy).reshape(-1)
         flat = ((rows[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).reshape(-1)
@@ -338,12 +362,8 @@ def _window_rates(grid: Grid, x, sensor, rows, cells):
     j0 = np.clip(to_index((x[:, 1] - reach - y_lo) / dy - 0.5), 0, ny - wy)
     ax, ay = grid._axes
     K = len(x)
-    pts = _scratch("pts", 2 * K * wx * wy).reshape(2, K, wx, wy)  # x and y planes: each read contiguously
-    pts[0] = ax[i0[:, None] + np.arange(wx)][:, :, None]
-    pts[1] = ay[j0[:, None] + np.arange(wy)][:, None, :]
-    g = sensor.information_rate(x[:, None, None, :], np.moveaxis(pts, 0, -1))
-    if np.may_share_memory(g, pts):  # the next window's points go into the same buffer
-        g = g.copy()
+    pts = AxisPoints(ax[i0[:, None] + np.arange(wx)][:, :, None], ay[j0[:, None] + np.arange(wy)][:, None, :])
+    g = sensor.information_rate(x[:, None, None, :], pts)
     g = np.broadcast_to(g, (K, wx, wy)).reshape(K, wx * wy)
     rows = np.asarray(rows)
     corner = rows.astype(np.int64) * cells + i0 * ny + j0  # cell (i0, j0) of map rows[k]

@@ -54,7 +54,7 @@ def _feed(h, value):
         h.update(a.astype(np.float64).tobytes() if a.dtype.kind in "biuf" else str(a.tolist()).encode())
 
 
-def digest(env_id: str, kwargs: dict, vector: bool, steps: int) -> str:
+def digest(env_id: str, kwargs: dict, vector: bool, steps: int, infos: bool = True) -> str:
     h = hashlib.sha256()
     rng = np.random.default_rng(0)
     if vector:
@@ -63,14 +63,15 @@ def digest(env_id: str, kwargs: dict, vector: bool, steps: int) -> str:
     else:
         env = gym.make(env_id, **kwargs)
         obs, info = env.reset(seed=7)
-    _feed(h, (obs, info))
+    _feed(h, (obs, info) if infos else obs)
     space = env.action_space
     for _ in range(steps):
         a = rng.uniform(space.low, space.high).astype(space.dtype)
         out = env.step(a)
-        _feed(h, out)
+        _feed(h, out if infos else out[:4])
         if not vector and (out[2] or out[3]):
-            _feed(h, env.reset())
+            again = env.reset()
+            _feed(h, again if infos else again[0])
     env.close()
     return h.hexdigest()
 
@@ -80,6 +81,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="write the digests to this JSON file")
     p.add_argument("--compare", nargs=2, metavar=("A", "B"), help="compare two digest files")
     p.add_argument("--steps", type=int, default=1100, help="steps per case (default: %(default)s)")
+    p.add_argument("--no-infos", action="store_true", help="hash observations, rewards and flags only")
     args = p.parse_args(argv)
     if args.compare:
         a, b = (json.loads(Path(f).read_text()) for f in args.compare)
@@ -93,7 +95,7 @@ def main(argv=None) -> int:
         for vector in (False, True):
             key = f"{env_id} {json.dumps(kwargs, sort_keys=True)} {'vector' if vector else 'single'}"
             try:
-                out[key] = digest(env_id, kwargs, vector, args.steps)
+                out[key] = digest(env_id, kwargs, vector, args.steps, infos=not args.no_infos)
             except Exception as e:  # noqa: BLE001  (a case the tree cannot run is reported, not fatal)
                 out[key] = f"error: {type(e).__name__}: {e}"
             print(key, out[key][:16], flush=True)
