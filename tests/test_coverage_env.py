@@ -128,7 +128,7 @@ def test_step_is_the_exact_clarity_update_and_reward_is_deficit_decrease():
         np.testing.assert_allclose(obs["state"], pos, rtol=1e-6)
         new_deficit = np.maximum(obs_maps(obs, grid.shape)[1] - q, 0).mean()
         assert r == pytest.approx(deficit - new_deficit, abs=1e-7)
-        assert info["rewards"]["deficit_decrease"] == r
+        assert info["reward_deficit_decrease"] == r
         assert info["mean_error"] == pytest.approx((q - obs_maps(obs, grid.shape)[1]).mean(), abs=1e-7)
         assert info["t"] == pytest.approx(0.1 * (k + 1))
         deficit = new_deficit

@@ -64,8 +64,9 @@ def test_sb3_video(tmp_path, monkeypatch):
 def test_torchrl_env(tmp_path, monkeypatch):
     pytest.importorskip("torchrl")
     monkeypatch.chdir(tmp_path)
-    rollout, batched = _load("torchrl_env").main(["--steps", "50", "--num-envs", "2"])
+    rollout, batched, vector = _load("torchrl_env").main(["--steps", "50", "--num-envs", "2"])
     assert tuple(rollout.batch_size) == (50,)
     assert rollout["next", "clarity"].shape == (50, 2500)
     assert rollout["next", "reward"].isfinite().all()
     assert tuple(batched.batch_size) == (2, 50)
+    assert tuple(vector.batch_size) == (2, 50) and vector["next", "reward_deficit_decrease"].shape == (2, 50)

@@ -131,14 +131,14 @@ def test_free_fall_is_a_hard_landing_that_crashes():
     env.reset(seed=0)
     while True:
         obs, r, term, trunc, info = env.step(np.array([-1, -1], np.float32))
-        assert r == pytest.approx(sum(info["rewards"].values()))
+        assert r == pytest.approx(sum(v for k, v in info.items() if k.startswith("reward_")))
         if term or trunc:
             break
     assert term and info["hard_landing"] and info["crashed"] and not info["landed"]
     x = env.unwrapped.state.x[0]
     assert info["speed"] == pytest.approx(math.sqrt(2 * 9.81 * (10 - x[1])), rel=1e-6)
     assert info["speed"] > env.unwrapped.config.max_touchdown_speed
-    assert info["rewards"]["crash"] == -env.unwrapped.config.crash_cost and info["rewards"]["landing"] == 0.0
+    assert info["reward_crash"] == -env.unwrapped.config.crash_cost and info["reward_landing"] == 0.0
     assert info["h_violated"]  # falling this fast outruns the information
     assert obs["state"][1] >= 0.0  # the observation stays inside its space
 
@@ -155,7 +155,7 @@ def test_a_slow_touchdown_lands_and_pays_its_speed():
     assert term and info["landed"] and not info["crashed"] and not info["hard_landing"]
     assert 0.4 < info["speed"] < cfg.max_touchdown_speed
     expected = cfg.landing_bonus * math.exp(-0.5 * (info["landing_error"] / cfg.error_scale) ** 2) - cfg.speed_cost * info["speed"]
-    assert info["rewards"]["landing"] == pytest.approx(expected)
+    assert info["reward_landing"] == pytest.approx(expected)
     # the limit is a config key: a stricter one turns the same touchdown into a crash
     strict = gym.make(ENV_ID, start=(2.0, 0.4), start_velocity=(0.0, -0.5), max_touchdown_speed=0.3)
     strict.reset(seed=0)
@@ -181,7 +181,7 @@ def test_leaving_the_bounds_crashes():
         if term or trunc:
             break
     assert term and info["crashed"] and not info["landed"]
-    assert info["rewards"]["crash"] == -env.unwrapped.config.crash_cost
+    assert info["reward_crash"] == -env.unwrapped.config.crash_cost
 
 
 def test_truncates_at_the_horizon():
@@ -333,7 +333,7 @@ def test_tracking_shaping_applies_below_its_altitude_only():
         _, r_plain, *_ = plain.step(a)
         st = env.unwrapped.state
         expect = -5.0 * abs(st.x[0, 0] - st.estimate[0]) * 0.01 if st.x[0, 1] <= 3.0 else 0.0
-        assert info["rewards"]["tracking"] == pytest.approx(expect, abs=1e-12)
+        assert info["reward_tracking"] == pytest.approx(expect, abs=1e-12)
         assert r == pytest.approx(r_plain + expect, abs=1e-9)
         charged += expect < 0
         if term or trunc:

@@ -74,7 +74,7 @@ def test_terminal_reward_and_success_flag():
     obs, total, infos = rollout(env, np.zeros(2, np.float32))
     assert total == pytest.approx(infos[-1]["q"])
     assert infos[-1]["is_success"] and infos[-1]["reached"]
-    assert "is_success" not in infos[1]
+    assert infos[1]["is_success"] is False and infos[0]["is_success"] is False  # in every info, True only at the end
     assert len(infos) - 1 == env.config.n_steps == 200
     assert obs["time_to_go"][0] == pytest.approx(0.0, abs=1e-6)
 

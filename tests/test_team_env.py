@@ -178,8 +178,8 @@ def test_sensing_gains_add_up_to_the_reward_beyond_decay():
     rng = np.random.default_rng(0)
     for _ in range(40):
         _, r, _, _, info = env.step(rng.uniform(-1, 1, (4, 2)))
-        gains = info["sensing_gain"]
-        assert set(gains) == {"robot_0", "robot_1", "robot_2", "robot_3"}
+        gains = {k: v for k, v in info.items() if k.startswith("sensing_gain")}
+        assert set(gains) == {f"sensing_gain_robot_{i}" for i in range(4)}
         assert sum(gains.values()) == pytest.approx(r, rel=1e-9, abs=1e-15)
         assert all(g >= 0 for g in gains.values())
 
@@ -316,7 +316,7 @@ def test_robot_rows_are_the_robots_own_observations(mode):
             _, rt, te, tr, it = s.step(a[3 * t : 3 * t + 3])
             np.testing.assert_array_equal(r[3 * t : 3 * t + 3], rt)
             assert list(trunc[3 * t : 3 * t + 3]) == [tr] * 3
-            gains = [it["sensing_gain"][f"robot_{i}"] for i in range(3)]
+            gains = [it[f"sensing_gain_robot_{i}"] for i in range(3)]
             step_info = info["final_info"] if "final_info" in info else info  # SAME_STEP: the ending step's
             np.testing.assert_array_equal(step_info["sensing_gain"][3 * t : 3 * t + 3], gains)
     assert trunc.all()
@@ -392,7 +392,7 @@ def test_pettingzoo_env_is_the_gymnasium_env_robot_by_robot():
             for k, v in obs[f"robot_{i}"].items():
                 np.testing.assert_array_equal(v, joint[k].reshape(4, -1)[i])
             assert rew[f"robot_{i}"] == r and term[f"robot_{i}"] == te and trunc[f"robot_{i}"] == tr
-            assert infos[f"robot_{i}"]["sensing_gain"] == info["sensing_gain"][f"robot_{i}"]
+            assert infos[f"robot_{i}"]["sensing_gain"] == info[f"sensing_gain_robot_{i}"]
     assert pz.state().shape == pz.state_space.shape
     with pytest.raises(RuntimeError):
         pz.step({})

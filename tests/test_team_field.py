@@ -121,7 +121,8 @@ def test_a_constant_decay_map_equals_the_scalar_decay_bitwise(team):
     b = _run_team({**kw, "Q": np.full(grid.shape, 0.3)})
     for (sa, ra, ia), (sb, rb, ib) in zip(a, b):
         np.testing.assert_array_equal(sa.q, sb.q)
-        assert ra == rb and ia["sensing_gain"] == ib["sensing_gain"]
+        gains = [k for k in ia if k.startswith("sensing_gain_")]
+        assert ra == rb and gains and all(ia[k] == ib[k] for k in gains)
         if sa.mu is not None:
             np.testing.assert_array_equal(sa.mu, sb.mu)
             np.testing.assert_array_equal(sa.m, sb.m)
@@ -157,7 +158,7 @@ def test_sensing_gains_are_the_reward_beyond_the_decay_of_the_drawn_map():
         decayed = clarity_decay(s.q, s.Q, env.unwrapped.config.dt)
         decay_part = (np.maximum(s.q_target - s.q, 0) - np.maximum(s.q_target - decayed, 0)).mean()
         _, r, *_, info = env.step(random_actions(rng, env.action_space.shape))
-        gains = sum(info["sensing_gain"].values())
+        gains = sum(v for k, v in info.items() if k.startswith("sensing_gain_"))
         assert gains > 0
         np.testing.assert_allclose(r, decay_part + gains, rtol=1e-9, atol=1e-15)
 

@@ -214,7 +214,8 @@ class ModelEnv(_DropsViewer, gym.Env):
     # -- task hooks (shared with the vector env) -----------------------------------------------
     @staticmethod
     def batch_info(config, metrics: dict, reward, done) -> dict:
-        """The info dict of a batch: the model's metrics plus ``rewards`` (the reward's terms)."""
+        """The info dict of a batch: the model's metrics plus the reward's terms (``reward_<term>``). Flat:
+        every value a batched array (no nested dicts), the same keys at reset (terms zero) and at a step."""
         raise NotImplementedError
 
     @staticmethod

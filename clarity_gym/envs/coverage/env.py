@@ -40,9 +40,15 @@ class ClarityCoverageEnv(ModelEnv):
     maps pooled to ``ego_pool`` blocks (16 x 16) and the scaled position; see
     :mod:`clarity_gym.envs.coverage.observations`.
 
+    ``obs_type="flat"``: the ``dict`` content as one float32 ``Box`` (``state``, ``clarity``, ``target``,
+    then the ``obs_keys`` maps, each flattened); ``"ego_flat"``: the ``ego`` content likewise
+    (``position``, ``local_deficit``, ``global_deficit``, ``global_target``, ``global_<obs_key>``).
+    ``env.unwrapped.model.flat_layout()`` gives ``[(key, slice)]``; :func:`clarity_gym.envs.flat.unflatten`
+    splits a flat observation back into the dict.
+
     ## Reward
     The per-step decrease of the mean clarity deficit ``D = mean_p max(q_T(p) - q(p), 0)``; an episode's
-    return is ``D_0 - D_T``. ``info["rewards"]`` holds the terms; ``info`` also has ``mean_deficit``,
+    return is ``D_0 - D_T``. ``info["reward_deficit_decrease"]`` is that term; ``info`` also has ``mean_deficit``,
     ``mean_error`` (``mean(q - q_T)``, the paper's Fig. 2d), ``fraction_at_target`` and ``t``.
 
     ## Episode end
@@ -71,7 +77,7 @@ class ClarityCoverageEnv(ModelEnv):
 
     @staticmethod
     def batch_info(config, metrics, reward, done):
-        return {**metrics, "rewards": {"deficit_decrease": reward}}
+        return {**metrics, "reward_deficit_decrease": reward}
 
     @classmethod
     def make_viewer(cls, config, render_mode):

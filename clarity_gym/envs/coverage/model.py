@@ -18,8 +18,8 @@ from ..base import BatchState
 from .config import RESET_KEYS, CoverageConfig
 from .field import FieldPart, rmse
 from .generator import make_decay, make_target
-from .observations import (OBS_TYPES, DictObservation, _extra_maps, concat_observation_space, observe_robots,
-                           robot_observation_space)
+from .observations import (EGO_TYPES, OBS_TYPES, DictObservation, _extra_maps, concat_observation_space, flat_type,
+                           observe_robots, robot_flat_layout, robot_observation_space)
 from .robots import Robots, Sensing, robot_names
 
 __all__ = ["CoverageModel", "CoverageState", "config_groups", "coverage_metrics", "reset_targets"]
@@ -110,7 +110,7 @@ class CoverageModel(OnDevice):
         robot 0 with the team's widest footprint."""
         if self._ego_model is None:
             cfg = self.config
-            if cfg.n_robots == 1 and not cfg.ROBOT_INFO and cfg.obs_type == "ego":
+            if cfg.n_robots == 1 and not cfg.ROBOT_INFO and cfg.obs_type in EGO_TYPES:
                 self._ego_model = self
             else:
                 radius = max(cfg.robot_values("footprint_radius"))
@@ -135,6 +135,11 @@ class CoverageModel(OnDevice):
 
     def observation_space(self) -> spaces.Space:
         return OBS_TYPES[self.config.obs_type].space(self)
+
+    def flat_layout(self) -> list[tuple[str, slice]]:
+        """``[(key, slice)]`` of the flat observation with this ``obs_type``'s content (``"flat"`` for
+        ``"dict"``, ``"ego_flat"`` for ``"ego"``): where each key lies in the ``Box`` vector."""
+        return OBS_TYPES[flat_type(self.config.obs_type)].layout(self)
 
     # -- core -----------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, batch: int = 1) -> CoverageState:
@@ -228,8 +233,8 @@ class CoverageModel(OnDevice):
         Reward (eq. clarity_dynamics, summed over cells): ``D_t - D_{t+1}`` with the mean clarity deficit
         ``D = mean_p max(q_T(p) - q(p), 0)`` of the (team's) map. The robots sense at the start of the step
         and their information rates are held for ``dt`` (exact clarity step, fused over robots); they then
-        move and are kept inside the domain. With ``ROBOT_INFO`` (a team) ``metrics["sensing_gain"]
-        ["robot_i"]`` is the part of the deficit robot ``i``'s sensing removed this step (beyond pure decay;
+        move and are kept inside the domain. With ``ROBOT_INFO`` (a team) ``metrics["sensing_gain_robot_i"]``
+        is the part of the deficit robot ``i``'s sensing removed this step (beyond pure decay;
         a cell seen by several robots is shared by their rates) and ``collisions`` the robot pairs closer
         than ``min_separation`` after the move. Without a ``field`` the step draws no noise (``rngs`` is
         not read); with one, env ``i``'s measurement noise comes from ``rngs[i]`` and ``metrics["rmse"]``
@@ -262,7 +267,7 @@ class CoverageModel(OnDevice):
                 terminated = terminated | (hits > 0)
             metrics["collisions"] = hits
             metrics["collisions_total"] = collisions
-            metrics["sensing_gain"] = {name: sensed.gain[:, i] for i, name in enumerate(robot_names(self.n_robots))}
+            metrics.update({f"sensing_gain_{name}": sensed.gain[:, i] for i, name in enumerate(robot_names(self.n_robots))})
             if self.field is not None:
                 metrics["rmse"] = rmse(changes["m"], changes["mu"])
         truncated = step >= cfg.n_steps
@@ -279,7 +284,7 @@ class CoverageModel(OnDevice):
             B = len(state.x)
             out["collisions"] = self.robots.zeros(B)
             out["collisions_total"] = state.collisions
-            out["sensing_gain"] = {name: self.robots.zeros(B, "float64") for name in robot_names(self.n_robots)}
+            out.update({f"sensing_gain_{name}": self.robots.zeros(B, "float64") for name in robot_names(self.n_robots)})
         if state.m is not None:
             out["rmse"] = rmse(state.m, state.mu)
         return out
@@ -293,18 +298,25 @@ class CoverageModel(OnDevice):
         return self.robots.links(x)
 
     # -- per-robot views (the PettingZoo env's and the robot-rows vector env's) --------------------
-    def robot_observation_space(self) -> spaces.Dict:
+    def robot_observation_space(self) -> spaces.Space:
         return robot_observation_space(self)
 
-    def observe_robots(self, state) -> dict:
+    def robot_flat_layout(self) -> list[tuple[str, slice]]:
+        """``[(key, slice)]`` of one robot's flat view (:func:`~clarity_gym.envs.coverage.observations.robot_flat_layout`)."""
+        return robot_flat_layout(self)
+
+    def observe_robots(self, state):
         return observe_robots(self, state)
 
-    def concat_observation_space(self) -> spaces.Dict:
+    def concat_observation_space(self) -> spaces.Space:
         return concat_observation_space(self)
 
-    def observe_concat(self, state) -> dict:
+    def observe_concat(self, state):
         B = len(state.x)
-        return {k: v.reshape(B, -1) for k, v in observe_robots(self, state).items()}
+        per = observe_robots(self, state)
+        if isinstance(per, dict):
+            return {k: v.reshape(B, -1) for k, v in per.items()}
+        return per.reshape(B, -1)
 
     def extra_maps(self, state) -> dict:
         """The ``obs_keys`` maps of every env, ``{key: (B, nx * ny)}`` float32 (C order)."""

@@ -20,6 +20,13 @@ With ``obs_keys`` (any type): ``"decay"`` adds the decay map ``Q`` (``dict``: `d
 `global_decay`, pooled) and ``"estimate"`` the filter's estimate of the field (`estimate` /
 `global_estimate`), both float32 boxes bounded only by float32's range.
 
+``"flat"`` (:class:`clarity_gym.envs.flat.FlatObservation` of the ``dict`` type): the ``dict`` content as
+one float32 ``Box``, keys in the order ``state``, ``clarity``, ``target``, then the ``obs_keys`` maps in
+their order; ``"ego_flat"``: the ``ego`` content likewise (``position``, ``local_deficit``,
+``global_deficit``, ``global_target``, ``global_<obs_key>``..., and in a team ``others``), for learners
+that take no ``Dict`` space and want the view an MLP learns from. ``model.flat_layout()`` gives
+``[(key, slice)]``.
+
 Arrays are flattened in C order of ``[ix, iy]``. ``w = 2 r + 1`` with ``r = ceil(2 * footprint_radius /
 cell width)`` cells; pooling to ``ego_pool`` blocks (default ``(16, 16)``, fewer on a smaller grid), which split
 the cells as evenly as ``round(linspace)`` allows. numpy arrays or torch tensors (the model's backend).
@@ -34,7 +41,14 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["OBS_KEYS", "OBS_TYPES", "DictObservation", "EgoObservation", "ego_from_dict", "ego_layout", "obs_maps"]
+from ..flat import FlatObservation, flat_space, flatten, layout
+
+__all__ = ["EGO_TYPES", "FLAT_TYPES", "OBS_KEYS", "OBS_TYPES", "DictObservation", "EgoObservation", "ego_from_dict",
+           "ego_layout", "flat_type", "obs_maps"]
+
+#: The ``obs_type`` values with the ego view's content, and those whose observation is one flat ``Box``.
+EGO_TYPES = frozenset({"ego", "ego_flat"})
+FLAT_TYPES = frozenset({"flat", "ego_flat"})
 
 #: Extra maps an observation can carry (config key ``obs_keys``): name -> (low, high) of its box.
 _BIG = float(np.finfo(np.float32).max)
@@ -67,17 +81,20 @@ class DictObservation:
     """
 
     @staticmethod
-    def space(model) -> spaces.Dict:
+    def parts(model) -> dict:
+        """The boxes by key, in the flat order."""
         shape = (model.grid.shape[0] * model.grid.shape[1],)
         maps = (model.n_robots * shape[0],) if model.sensing.mode == "range" else shape
-        return spaces.Dict(
-            {
-                "state": spaces.Box(model._obs_low, model._obs_high, dtype=np.float32),
-                "clarity": spaces.Box(0.0, 1.0, maps, np.float32),
-                "target": spaces.Box(0.0, 1.0, shape, np.float32),
-                **{k: spaces.Box(*OBS_KEYS[k], shape, np.float32) for k in model.config.obs_keys},
-            }
-        )
+        return {
+            "state": spaces.Box(model._obs_low, model._obs_high, dtype=np.float32),
+            "clarity": spaces.Box(0.0, 1.0, maps, np.float32),
+            "target": spaces.Box(0.0, 1.0, shape, np.float32),
+            **{k: spaces.Box(*OBS_KEYS[k], shape, np.float32) for k in model.config.obs_keys},
+        }
+
+    @staticmethod
+    def space(model) -> spaces.Dict:
+        return spaces.Dict(DictObservation.parts(model))
 
     @staticmethod
     def observe(model, state) -> dict:
@@ -137,19 +154,22 @@ class EgoObservation:
     """``obs_type="ego"``: local deficit window, pooled global deficit and target maps, position."""
 
     @staticmethod
-    def space(model) -> spaces.Dict:
+    def parts(model) -> dict:
+        """The boxes by key, in the flat order."""
         r, (px, py) = ego_layout(model.config)
         w = 2 * r + 1
         n_pos = 4 if model.config.dynamics == "dubins" else 2
-        return spaces.Dict(
-            {
-                "position": spaces.Box(-1.0, 1.0, (n_pos,), np.float32),
-                "local_deficit": spaces.Box(0.0, 1.0, (w * w,), np.float32),
-                "global_deficit": spaces.Box(0.0, 1.0, (px * py,), np.float32),
-                "global_target": spaces.Box(0.0, 1.0, (px * py,), np.float32),
-                **{f"global_{k}": spaces.Box(*OBS_KEYS[k], (px * py,), np.float32) for k in model.config.obs_keys},
-            }
-        )
+        return {
+            "position": spaces.Box(-1.0, 1.0, (n_pos,), np.float32),
+            "local_deficit": spaces.Box(0.0, 1.0, (w * w,), np.float32),
+            "global_deficit": spaces.Box(0.0, 1.0, (px * py,), np.float32),
+            "global_target": spaces.Box(0.0, 1.0, (px * py,), np.float32),
+            **{f"global_{k}": spaces.Box(*OBS_KEYS[k], (px * py,), np.float32) for k in model.config.obs_keys},
+        }
+
+    @staticmethod
+    def space(model) -> spaces.Dict:
+        return spaces.Dict(EgoObservation.parts(model))
 
     @staticmethod
     def _constants(model):
@@ -251,17 +271,15 @@ def ego_from_dict(model, observation: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- per-robot views
-def robot_observation_space(model) -> spaces.Dict:
-    """One robot's observation (the PettingZoo env's and the robot-rows vector env's): ``"ego"``: its ego
-    view (:class:`EgoObservation`) and, in a team, ``others`` (the other robots' scaled offsets);
-    ``"dict"``: its ``state``, the ``others``' states, the map it holds, the target and the ``obs_keys`` maps."""
+def robot_observation_parts(model) -> dict:
+    """The boxes of one robot's view by key, in the flat order (see :func:`robot_observation_space`)."""
     N = model.n_robots
     lo, hi = model.state_low.astype(np.float32), model.state_high.astype(np.float32)
-    if model.config.obs_type == "ego":
-        parts = dict(EgoObservation.space(model.ego_model).spaces)
+    if model.config.obs_type in EGO_TYPES:
+        parts = EgoObservation.parts(model.ego_model)
         if N > 1:
             parts["others"] = spaces.Box(-2.0, 2.0, (2 * (N - 1),), np.float32)
-        return spaces.Dict(parts)
+        return parts
     cells = (model._cells,)
     parts = {"state": spaces.Box(lo, hi, dtype=np.float32)}
     if N > 1:
@@ -269,14 +287,34 @@ def robot_observation_space(model) -> spaces.Dict:
     parts["clarity"] = spaces.Box(0.0, 1.0, cells, np.float32)
     parts["target"] = spaces.Box(0.0, 1.0, cells, np.float32)
     parts.update({k: spaces.Box(*OBS_KEYS[k], cells, np.float32) for k in model.config.obs_keys})
-    return spaces.Dict(parts)
+    return parts
 
 
-def concat_observation_space(model) -> spaces.Dict:
-    """Every robot's own observation space (:func:`robot_observation_space`), concatenated robot by robot."""
+def robot_observation_space(model) -> spaces.Space:
+    """One robot's observation (the PettingZoo env's and the robot-rows vector env's): ``"ego"``: its ego
+    view (:class:`EgoObservation`) and, in a team, ``others`` (the other robots' scaled offsets);
+    ``"dict"``: its ``state``, the ``others``' states, the map it holds, the target and the ``obs_keys`` maps.
+    ``"flat"`` / ``"ego_flat"``: that ``dict`` / ``ego`` view as one float32 ``Box``, keys in the order of
+    :func:`robot_observation_parts` (``model.robot_flat_layout()``)."""
+    parts = robot_observation_parts(model)
+    return flat_space(parts) if model.config.obs_type in FLAT_TYPES else spaces.Dict(parts)
+
+
+def robot_flat_layout(model) -> list[tuple[str, slice]]:
+    """``[(key, slice)]`` of one robot's flat view: of its ``dict`` view (``obs_type`` ``"dict"``, ``"flat"``)
+    or of its ego view (``"ego"``, ``"ego_flat"``)."""
+    return layout(robot_observation_parts(model))
+
+
+def concat_observation_space(model) -> spaces.Space:
+    """Every robot's own observation space (:func:`robot_observation_space`), concatenated robot by robot
+    (key by key; a flat view: the robots' vectors one after the other)."""
     N = model.n_robots
+    own = robot_observation_space(model)
+    if isinstance(own, spaces.Box):
+        return spaces.Box(np.tile(own.low, N), np.tile(own.high, N), dtype=np.float32)
     return spaces.Dict(
-        {k: spaces.Box(np.tile(s.low, N), np.tile(s.high, N), dtype=np.float32) for k, s in robot_observation_space(model).items()}
+        {k: spaces.Box(np.tile(s.low, N), np.tile(s.high, N), dtype=np.float32) for k, s in own.items()}
     )
 
 
@@ -285,8 +323,17 @@ def _expand(a, shape):
     return np.broadcast_to(a, shape) if isinstance(a, np.ndarray) else a.expand(shape)
 
 
-def observe_robots(model, state) -> dict:
-    """Every robot's own observation, arrays ``(B, N, ...)`` float32 (see :func:`robot_observation_space`).
+def observe_robots(model, state):
+    """Every robot's own observation, arrays ``(B, N, ...)`` float32 (see :func:`robot_observation_space`);
+    ``"flat"`` / ``"ego_flat"``: one array ``(B, N, n)``, the ``dict`` / ``ego`` view flattened."""
+    out = _robot_views(model, state)
+    if model.config.obs_type in FLAT_TYPES:
+        return flatten(out, robot_observation_parts(model))
+    return out
+
+
+def _robot_views(model, state) -> dict:
+    """Every robot's own ``dict`` or ego view, arrays ``(B, N, ...)`` float32.
 
     ``"ego"``: the ego view of the robot on the map it holds, and ``others``: the other robots' positions
     relative to it (``2 (p_j - p_i) / (high - low)``), nearest first. ``"dict"``: its state, the others'
@@ -298,7 +345,7 @@ def observe_robots(model, state) -> dict:
     cells = model.grid.shape
     x = state.x
     maps = state.q if model.sensing.mode == "range" else _expand(state.q[:, None], (B, N, *cells))
-    if model.config.obs_type == "ego":
+    if model.config.obs_type in EGO_TYPES:
         if N == 1:  # the robot's own map and state: no copies
             flat = SimpleNamespace(x=x.reshape(B, n), q=state.q.reshape(B, *cells), q_target=state.q_target,
                                    Q=getattr(state, "Q", None), mu=getattr(state, "mu", None))
@@ -366,14 +413,32 @@ class RobotsEgoObservation:
     by robot (one robot: its :class:`EgoObservation`)."""
 
     @staticmethod
+    def parts(model) -> dict:
+        """The boxes by key (every robot's part of a key one after the other), in the flat order."""
+        N = model.n_robots
+        return {k: spaces.Box(np.tile(s.low, N), np.tile(s.high, N), dtype=np.float32)
+                for k, s in robot_observation_parts(model).items()}
+
+    @staticmethod
     def space(model) -> spaces.Dict:
-        return concat_observation_space(model)
+        return spaces.Dict(RobotsEgoObservation.parts(model))
 
     @staticmethod
     def observe(model, state) -> dict:
         B = len(state.x)
-        return {k: v.reshape(B, -1) for k, v in observe_robots(model, state).items()}
+        return {k: v.reshape(B, -1) for k, v in _robot_views(model, state).items()}
 
 
 #: Observation types by name (``obs_type`` config key).
-OBS_TYPES: dict[str, Any] = {"dict": DictObservation, "ego": RobotsEgoObservation}
+OBS_TYPES: dict[str, Any] = {
+    "dict": DictObservation,
+    "ego": RobotsEgoObservation,
+    "flat": FlatObservation(DictObservation),
+    "ego_flat": FlatObservation(RobotsEgoObservation),
+}
+
+
+def flat_type(obs_type: str) -> str:
+    """The flat observation type with the content of ``obs_type`` (``"dict"`` -> ``"flat"``, ``"ego"`` ->
+    ``"ego_flat"``; a flat type is its own)."""
+    return "ego_flat" if obs_type in EGO_TYPES else "flat"

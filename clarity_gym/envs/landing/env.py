@@ -32,7 +32,7 @@ class ClarityLandingEnv(ModelEnv):
     ``Box(-1, 1, (2,), float32)``: the two rotor thrusts, ``T_i = (a_i + 1) / 2 * max_rotor_thrust``;
     ``u1 = T1 + T2``, ``u2 = arm (T2 - T1)``. Out-of-box actions are clipped; NaN or inf raise ``ValueError``.
 
-    ## Observation space (``obs_type="dict"``; ``"flat"`` concatenates the same 8 numbers)
+    ## Observation space (``obs_type="dict"``; ``"flat"``: the same 8 numbers in one ``Box``, in the order ``state``, ``site_estimate``, ``clarity``: ``model.flat_layout()``)
     | key             | space                                    | meaning                            |
     |-----------------|------------------------------------------|------------------------------------|
     | `state`         | `Box((6,))`: x1 in [-x_limit, x_limit], x2 in [0, ceiling], x3 in [-pi, pi], velocities | vehicle state |
@@ -43,7 +43,7 @@ class ClarityLandingEnv(ModelEnv):
     Per step ``time = -time_cost dt`` and ``safety = -safety_cost max(-h, 0) dt``; on landing
     ``landing = landing_bonus exp(-e^2 / (2 error_scale^2)) - speed_cost |v|`` with ``e = |x1 - site|``
     and the touchdown speed ``|v|``; ``crash = -crash_cost`` for leaving the bounds or flipping.
-    ``info["rewards"]`` holds the terms.
+    ``info["reward_time"]``, ``info["reward_safety"]``, ... hold the terms (``reward_<term>``).
 
     ## Episode end
     Clarity never reaches 1 when Q > 0, so the constraint cannot hold at x2 = 0: the vehicle has
@@ -54,7 +54,9 @@ class ClarityLandingEnv(ModelEnv):
 
     ## Info
     ``h``, ``min_h``, ``h_violated`` (h < 0 at some step so far), ``clarity``, ``sigma``, ``site``,
-    ``site_estimate``, ``landing_error``, ``landed``, ``crashed``, ``t``, ``rewards`` (the terms; 0 at reset).
+    ``site_estimate``, ``landing_error``, ``landed``, ``crashed``, ``t``, ``reward_time``, ``reward_safety``,
+    ``reward_landing``, ``reward_crash``, ``reward_tracking`` (the terms; 0 at reset). Every value is a
+    number (no nested dicts), reset and step infos have the same keys.
 
     ## Arguments
     ``gym.make("ClarityLanding-v0", render_mode=None, **config)`` with any field of
@@ -77,9 +79,9 @@ class ClarityLandingEnv(ModelEnv):
 
     @staticmethod
     def batch_info(config, metrics, reward, done):
-        if "rewards" in metrics:
+        if "reward_time" in metrics:  # a step's metrics carry the terms; a reset's are zero
             return metrics
-        return {**metrics, "rewards": {k: np.zeros_like(reward) for k in REWARD_TERMS}}
+        return {**metrics, **{f"reward_{k}": np.zeros_like(reward) for k in REWARD_TERMS}}
 
     @classmethod
     def make_viewer(cls, config, render_mode):

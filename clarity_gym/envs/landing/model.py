@@ -36,7 +36,7 @@ __all__ = [
 ]
 
 
-#: The reward's terms, by name in ``info["rewards"]``.
+#: The reward's terms: ``info["reward_<term>"]``.
 REWARD_TERMS = ("time", "safety", "landing", "crash", "tracking")
 
 
@@ -194,7 +194,7 @@ class LandingModel:
             r_tracking = np.zeros(B)
         rewards = {"time": r_time, "safety": r_safety, "landing": r_landing, "crash": r_crash, "tracking": r_tracking}
         reward = sum(rewards.values())
-        metrics["rewards"] = rewards
+        metrics.update({f"reward_{k}": v for k, v in rewards.items()})
         terminated = landed | crashed
         truncated = (step >= cfg.n_steps) & ~terminated
         return new, reward, terminated, truncated, metrics
@@ -231,6 +231,11 @@ class LandingModel:
 
     def observe(self, state: LandingState):
         return OBS_TYPES[self.config.obs_type].observe(self, state)
+
+    def flat_layout(self) -> list[tuple[str, slice]]:
+        """``[(key, slice)]`` of the flat observation (``obs_type="flat"``): ``state`` 0:6,
+        ``site_estimate`` 6:7, ``clarity`` 7:8."""
+        return OBS_TYPES["flat"].layout(self)
 
     def clipped_state(self, state: LandingState) -> np.ndarray:
         x = state.x.astype(np.float32)

@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from ..flat import FlatObservation as _Flat
+
 __all__ = ["OBS_TYPES", "DictObservation", "FlatObservation", "split_observation"]
 
 
@@ -15,15 +17,18 @@ class DictObservation:
     """``{"state": (x1, x2, x3, dx1, dx2, dx3), "site_estimate": (1,), "clarity": (1,)}``, float32."""
 
     @staticmethod
-    def space(model) -> spaces.Dict:
+    def parts(model) -> dict:
+        """The boxes by key, in the flat order."""
         lim = model.config.x_limit
-        return spaces.Dict(
-            {
-                "state": spaces.Box(model._obs_low, model._obs_high, dtype=np.float32),
-                "site_estimate": spaces.Box(-lim, lim, (1,), np.float32),
-                "clarity": spaces.Box(0.0, 1.0, (1,), np.float32),
-            }
-        )
+        return {
+            "state": spaces.Box(model._obs_low, model._obs_high, dtype=np.float32),
+            "site_estimate": spaces.Box(-lim, lim, (1,), np.float32),
+            "clarity": spaces.Box(0.0, 1.0, (1,), np.float32),
+        }
+
+    @staticmethod
+    def space(model) -> spaces.Dict:
+        return spaces.Dict(DictObservation.parts(model))
 
     @staticmethod
     def observe(model, state) -> dict:
@@ -34,21 +39,10 @@ class DictObservation:
         }
 
 
-class FlatObservation:
-    """One float32 vector ``(x1, x2, x3, dx1, dx2, dx3, site_estimate, clarity)`` (for ``MlpPolicy``)."""
-
-    @staticmethod
-    def space(model) -> spaces.Box:
-        lim = model.config.x_limit
-        lo = np.append(model._obs_low, [-lim, 0.0]).astype(np.float32)
-        hi = np.append(model._obs_high, [lim, 1.0]).astype(np.float32)
-        return spaces.Box(lo, hi, dtype=np.float32)
-
-    @staticmethod
-    def observe(model, state) -> np.ndarray:
-        return np.concatenate(
-            [model.clipped_state(state), model.clipped_estimate(state), state.q.astype(np.float32)[:, None]], 1
-        )
+#: One float32 vector ``(x1, x2, x3, dx1, dx2, dx3, site_estimate, clarity)`` (for ``MlpPolicy``): the
+#: dict observation flattened in the order ``state``, ``site_estimate``, ``clarity`` (the shared
+#: :class:`clarity_gym.envs.flat.FlatObservation`).
+FlatObservation = _Flat(DictObservation)
 
 
 #: Observation types by name (``obs_type`` config key): ``space(model)`` and batched ``observe(model, state)``.

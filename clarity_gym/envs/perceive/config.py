@@ -14,11 +14,12 @@ from ...config import (
 )
 from ...dynamics import DubinsBoat, OceanCurrent, SingleIntegrator
 from ...sensing import ConstantNoise, RegionSensor
+from .observations import OBS_TYPES
 
 __all__ = ["RESET_KEYS", "SPACE_KEYS", "SPLITS", "PerceiveConfig", "split_seed"]
 
 #: Keys that change the observation or action space; they cannot change at ``reset(options=...)``.
-SPACE_KEYS = frozenset({"bounds", "dynamics", "horizon"})
+SPACE_KEYS = frozenset({"bounds", "dynamics", "horizon", "obs_type"})
 #: Keys used only by ``reset`` (the start): they may differ between the envs of one batch.
 RESET_KEYS = frozenset({"start", "heading", "q0", "q0_range", "split"})
 #: The most sensor samples per step (``rate_samples``).
@@ -52,6 +53,7 @@ class PerceiveConfig:
     rate_samples: int = 8  #: sub-steps per step at which the sensor is sampled (as the oracle does)
     q_star: float = 0.7  #: target clarity
     reward: str = "gain"  #: "gain" (per-step clarity increase) or "terminal" (q(T) at the last step)
+    obs_type: str = "dict"  #: "dict", or "flat" (the same numbers in one Box; see envs.perceive.observations)
     render_size: int = 400
 
     #: The task's headline metrics, in table order: the ``info`` keys ``clarity-gym evaluate`` summarises and
@@ -68,6 +70,7 @@ class PerceiveConfig:
         object.__setattr__(self, "bounds", b)
         check_choice("dynamics", self.dynamics, {"single_integrator", "dubins"})
         check_choice("reward", self.reward, {"gain", "terminal"})
+        check_choice("obs_type", self.obs_type, set(OBS_TYPES))
         set_number(self, "max_speed", **SCALE)
         set_number(self, "max_turn_rate", **SCALE)
         if not is_name(self.heading, "random"):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..base import Masked, ModelEnv, ModelVectorEnv
+from ..base import ModelEnv, ModelVectorEnv
 from .config import RESET_KEYS, SPACE_KEYS, PerceiveConfig
 from .model import PerceiveModel
 from .viewer import PerceiveViewer
@@ -44,8 +44,9 @@ class ClarityPerceiveEnv(ModelEnv):
     ## Reward
     ``reward="gain"`` (default): the per-step clarity increase, so the return is ``q(T) - q0``;
     ``"terminal"``: ``q(T)`` at the last step, 0 before. ``info`` has ``q``, ``t``, ``in_region``,
-    ``reached`` (``q >= q*`` now), ``rewards`` (the terms) and, at the end, ``is_success``
-    (``q(T) >= q*``: was ``q*`` perceived).
+    ``reached`` (``q >= q*`` now), the reward's term (``reward_clarity_gain``, or ``reward_terminal_clarity``)
+    and ``is_success`` (``q(T) >= q*`` at the end: was ``q*`` perceived; False before the end). Every
+    value is a number, reset and step infos have the same keys.
 
     ## Episode end
     Terminates after ``round(T / dt)`` steps (the time is part of the observation); never truncates.
@@ -82,7 +83,7 @@ class ClarityPerceiveEnv(ModelEnv):
     @staticmethod
     def batch_info(config, metrics, reward, done):
         term = "clarity_gain" if config.reward == "gain" else "terminal_clarity"
-        return {**metrics, "rewards": {term: reward}, "is_success": Masked(metrics["reached"], done)}
+        return {**metrics, f"reward_{term}": reward, "is_success": metrics["reached"] & done}
 
     @classmethod
     def make_viewer(cls, config, render_mode):

@@ -14,6 +14,7 @@ from ...clarity import clarity_along_path
 from ...sensing import rates_along_step
 from ..base import BatchState, reset_each
 from .config import PerceiveConfig, split_seed
+from .observations import OBS_TYPES
 
 __all__ = ["PerceiveModel", "PerceiveState"]
 
@@ -45,14 +46,12 @@ class PerceiveModel:
     def action_space(self) -> spaces.Box:
         return spaces.Box(-1.0, 1.0, (self.dynamics.control_dim,), np.float32)
 
-    def observation_space(self) -> spaces.Dict:
-        return spaces.Dict(
-            {
-                "state": spaces.Box(self.state_low.astype(np.float32), self.state_high.astype(np.float32), dtype=np.float32),
-                "clarity": spaces.Box(0.0, 1.0, (1,), np.float32),
-                "time_to_go": spaces.Box(0.0, np.float32(self.config.horizon), (1,), np.float32),
-            }
-        )
+    def observation_space(self) -> spaces.Space:
+        return OBS_TYPES[self.config.obs_type].space(self)
+
+    def flat_layout(self) -> list[tuple[str, slice]]:
+        """``[(key, slice)]`` of the flat observation (``obs_type="flat"``): where each key of the dict lies."""
+        return OBS_TYPES["flat"].layout(self)
 
     def reset(self, rng: np.random.Generator, batch: int = 1, config: PerceiveConfig | None = None) -> PerceiveState:
         """``batch`` initial states under ``config`` (default: the model's). Random keys (``start`` uniform
@@ -109,15 +108,8 @@ class PerceiveModel:
         truncated = np.zeros_like(terminated)
         return PerceiveState(x, q, step), reward, terminated, truncated, self.metrics(PerceiveState(x, q, step))
 
-    def observe(self, state: PerceiveState) -> dict:
-        x = state.x.astype(np.float32)
-        np.minimum(np.maximum(x, self.state_low.astype(np.float32)), self.state_high.astype(np.float32), out=x)
-        ttg = np.maximum(self.config.horizon - state.step * self.config.dt, 0.0)
-        return {
-            "state": x,
-            "clarity": np.clip(state.q, 0.0, 1.0).astype(np.float32)[:, None],
-            "time_to_go": np.minimum(ttg, self.config.horizon).astype(np.float32)[:, None],
-        }
+    def observe(self, state: PerceiveState):
+        return OBS_TYPES[self.config.obs_type].observe(self, state)
 
     def metrics(self, state: PerceiveState) -> dict:
         cfg = self.config

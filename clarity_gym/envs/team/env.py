@@ -55,21 +55,30 @@ class ClarityCoverageTeamEnv(ModelEnv):
     | `decay`, `estimate` | `Box((nx * ny,))`          | with ``obs_keys``: the team's ``Q`` map, the field's estimate |
 
     ``obs_type="ego"``: every robot's own observation (below), concatenated robot by robot.
+    ``obs_type="flat"``: the ``dict`` content as one float32 ``Box`` (``state``, ``clarity``, ``target``, the
+    ``obs_keys`` maps, each flattened); ``"ego_flat"``: the ``ego`` content likewise (key by key, every
+    robot's part of a key one after the other). ``env.unwrapped.model.flat_layout()`` gives
+    ``[(key, slice)]``.
 
     ## Per-robot observation (PettingZoo env, robot-rows vector env)
     ``"ego"``: the coverage task's ego view of the robot on the map it holds (``position``,
     ``local_deficit``, ``global_deficit``, ``global_target``, with ``obs_keys`` ``global_decay`` and
     ``global_estimate``) and ``others``: the other robots' offsets ``2 (p_j - p_i) / (high - low)``,
     nearest first. ``"dict"``: ``state`` (own), ``others`` (the other robots' states, in robot order),
-    ``clarity`` (the map it holds), ``target`` and the ``obs_keys`` maps (the team's).
+    ``clarity`` (the map it holds), ``target`` and the ``obs_keys`` maps (the team's). ``"flat"``: that
+    ``dict`` view as one float32 ``Box``, in that key order; ``"ego_flat"``: the ego view likewise
+    (``position``, ``local_deficit``, ``global_deficit``, ``global_target``, ``global_<obs_key>``,
+    ``others``). ``env.unwrapped.model.robot_flat_layout()`` gives ``[(key, slice)]``.
 
     ## Reward
     Cooperative: the per-step decrease of the team's mean clarity deficit ``D = mean_p max(q_T - q, 0)``
     (``"range"``: of the robots' cell-wise maximum map). ``info`` holds the coverage metrics
-    (``mean_deficit``, ``mean_error``, ``fraction_at_target``, ``t``), ``rewards``, ``sensing_gain``
-    (per robot: the deficit its sensing removed this step, cells seen by several robots shared by their
-    rates), ``collisions`` (pairs closer than ``min_separation`` this step), ``collisions_total`` and,
-    with a field, ``rmse`` (the estimate's root-mean-square error over the cells).
+    (``mean_deficit``, ``mean_error``, ``fraction_at_target``, ``t``), ``reward_deficit_decrease`` (the
+    reward's term), ``sensing_gain_robot_0`` ... ``sensing_gain_robot_{N-1}`` (the deficit each robot's
+    sensing removed this step, cells seen by several robots shared by their rates), ``collisions`` (pairs
+    closer than ``min_separation`` this step), ``collisions_total`` and, with a field, ``rmse`` (the
+    estimate's root-mean-square error over the cells). Every value is a number (no nested dicts), reset
+    and step infos have the same keys.
 
     ## Episode end
     Terminates when every cell meets its target (``terminate_at_target``) or, with ``min_separation`` set
@@ -110,11 +119,13 @@ class ClarityCoverageTeamEnv(ModelEnv):
         q = state.q.max(0) if model.config.sharing == "range" else state.q  # one row: no batch axis
         return viewer.draw(model.grid, q, state.q_target, state.x, model.config.robot_values("footprint_radius"), trail)
 
-    def observe_robots(self) -> dict:
-        """Every robot's own observation: ``{key: (n_robots, ...)}`` (the PettingZoo env's)."""
+    def observe_robots(self):
+        """Every robot's own observation: ``{key: (n_robots, ...)}`` (the PettingZoo env's); a flat
+        ``obs_type``: one array ``(n_robots, n)``."""
         if self._state is None:
             raise RuntimeError("call reset() before observe_robots()")
-        return {k: v[0] for k, v in self.model.observe_robots(self._state).items()}
+        per = self.model.observe_robots(self._state)
+        return {k: v[0] for k, v in per.items()} if isinstance(per, dict) else per[0]
 
 
 class ClarityCoverageTeamVectorEnv(ModelVectorEnv):
@@ -157,7 +168,8 @@ class ClarityCoverageTeamRobotsVectorEnv(VectorEnv):
     For one policy shared by all robots (parameter sharing): row ``t * n_robots + i`` is robot ``i`` of
     team ``t``, observing its own observation (:meth:`TeamModel.robot_observation_space`) and acting with
     ``Box(-1, 1, (2,))``; every row of a team gets the team's (cooperative) reward, termination and
-    truncation. Infos are the team's, repeated per row, except ``sensing_gain``, the row's robot's own.
+    truncation. Infos are the team's, repeated per row, except the per-robot ``sensing_gain_robot_i``:
+    a row has ``sensing_gain``, its robot's own.
 
     ``row_reward="own"`` gives each row its robot's part of the team reward instead: its sensing gain
     plus an equal share of the decay, ``gain_i + (r - sum_j gain_j) / N`` (the rows of a team still add
@@ -236,24 +248,32 @@ class ClarityCoverageTeamRobotsVectorEnv(VectorEnv):
             raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {mask!r}")
         return mask.reshape(-1, self.n_robots).any(1)
 
-    def _rows(self, obs: dict) -> dict:
+    def _rows(self, obs):
         """Teams' concatenated robot observations ``(T, N * k)`` -> rows ``(T * N, k)``."""
+        if not isinstance(obs, dict):
+            return obs.reshape(self.num_envs, -1)
         return {k: v.reshape(self.num_envs, -1) for k, v in obs.items()}
 
     def _row_infos(self, infos: dict) -> dict:
         N = self.n_robots
+        gains = [f"sensing_gain_{name}" for name in robot_names(N)]
+        masks = [f"_{g}" for g in gains]
         out = {}
         for k, v in infos.items():
             if k == "final_obs":
                 rows = np.full(self.num_envs, None, dtype=object)
                 for t in np.flatnonzero([o is not None for o in v]):
                     for i in range(N):
-                        rows[t * N + i] = {key: a.reshape(N, -1)[i] for key, a in v[t].items()}
+                        o = v[t]
+                        rows[t * N + i] = ({key: a.reshape(N, -1)[i] for key, a in o.items()} if isinstance(o, dict)
+                                           else o.reshape(N, -1)[i])
                 out[k] = rows
-            elif k == "sensing_gain":
-                out[k] = np.stack([v[name] for name in robot_names(N)], 1).reshape(-1)
-            elif k == "_sensing_gain":
-                out[k] = np.repeat(v, N)
+            elif k in gains:
+                if k == gains[0]:
+                    out["sensing_gain"] = np.stack([infos[g] for g in gains], 1).reshape(-1)
+            elif k in masks:
+                if k == masks[0]:
+                    out["_sensing_gain"] = np.repeat(v, N)
             elif isinstance(v, dict):
                 out[k] = self._row_infos(v)
             else:

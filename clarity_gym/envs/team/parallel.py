@@ -32,14 +32,17 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
 
     - ``observation_space(agent)``: the robot's own observation (``obs_type="ego"``: its ego view of the
       map it holds and the others' offsets; ``"dict"``: its state, the others' states, its map, the
-      target); see :class:`~clarity_gym.envs.team.env.ClarityCoverageTeamEnv`.
+      target; ``"flat"`` / ``"ego_flat"``: that dict / ego view as one float32 ``Box``, for SuperSuit's
+      ``flatten_v0`` / ``pad_observations_v0`` and RLlib, layout ``env.env.model.robot_flat_layout()``);
+      see :class:`~clarity_gym.envs.team.env.ClarityCoverageTeamEnv`.
     - ``action_space(agent)``: ``Box(-1, 1, (2,))``, the robot's velocity over its ``max_speed``.
     - ``step(actions)``: one action per live agent (a missing or unknown agent, or an action the
       Gymnasium envs refuse: of another shape, complex, non-numeric, NaN or inf, raises ``ValueError``
       naming it). Every agent gets the team's reward (the decrease of the
       mean deficit), termination and truncation; all agents leave together when the episode ends.
-    - infos: the team's metrics (``mean_deficit``, ``fraction_at_target``, ``collisions``, ...) and the
-      agent's own ``sensing_gain`` (the deficit its sensing removed this step).
+    - infos: the team's metrics (``mean_deficit``, ``fraction_at_target``, ``collisions``,
+      ``reward_deficit_decrease``, ...) and the agent's own ``sensing_gain`` (the deficit its sensing
+      removed this step), all numbers.
     - ``reset(seed, options)``: config keys in ``options`` change the config from that reset on (as the
       Gymnasium env's); other keys are ignored with a warning.
     - ``state()``: the global state for centralised critics: the robot states, the team's map, the
@@ -134,12 +137,14 @@ class ClarityCoverageTeamParallelEnv(ParallelEnv):
     # -- helpers --------------------------------------------------------------------------------
     def _observations(self) -> dict:
         per = self.env.observe_robots()
+        if not isinstance(per, dict):  # a flat obs_type: one row per robot
+            return {a: per[i] for i, a in enumerate(self.possible_agents)}
         return {a: {k: v[i] for k, v in per.items()} for i, a in enumerate(self.possible_agents)}
 
     def _infos(self, info: dict) -> dict:
-        team = {k: v for k, v in info.items() if k != "sensing_gain"}
-        gain = info.get("sensing_gain", {})
-        return {a: {**team, "sensing_gain": gain.get(a, 0.0)} for a in self.possible_agents}
+        gains = {f"sensing_gain_{a}": a for a in self.possible_agents}
+        team = {k: v for k, v in info.items() if k not in gains}
+        return {a: {**team, "sensing_gain": info.get(f"sensing_gain_{a}", 0.0)} for a in self.possible_agents}
 
 
 def parallel_env(env_id: str = "ClarityCoverageTeam-v0", render_mode: str | None = None, **config) -> ClarityCoverageTeamParallelEnv:
