@@ -124,6 +124,14 @@ class DiskFootprint(Sensor):
         d2 = _sqdist(x, p)
         return indicator(d2 <= self.radius**2, self.gain, d2)
 
+    def information_rate(self, x, p):
+        """``gain^2 / R`` within ``radius``, else 0; with a constant ``R`` one pass over the points (the
+        same values as ``C(x, p)^2 / R``)."""
+        if isinstance(self.noise, ConstantNoise):
+            d2 = _sqdist(x, p)
+            return indicator(d2 <= self.radius**2, self.gain * self.gain / self.noise.R, d2)
+        return super().information_rate(x, p)
+
 
 @dataclass(frozen=True)
 class CameraCone(Sensor):
