@@ -13,6 +13,8 @@ register_policy("cbf-qp", "agents.cbf:make_cbf_qp")
 # Perceivability (paper Fig. 3): the HJB-optimal controller from the oracle's value function.
 register_policy("hjb", "agents.hjb:make_hjb")  # "hjb", "hjb:beam=1000", "hjb:lookahead=3"
 register_policy("fly-and-stay", "agents.heuristics:make_fly_and_stay")  # heuristic: fly to the square and stay
+# Persistent monitoring on a battery (ClarityPersistent-v0): any policy behind the energy-return filter.
+register_policy("energy-return", "agents.energy:make_energy_return")  # "energy-return:nominal=ergodic-clarity"
 # Robot teams (ClarityCoverageTeam-v0, ...; agents/team.py): multi-agent ergodic, greedy with assignment, Lloyd.
 register_policy("team-ergodic-uniform", "agents.team:make_team_ergodic_uniform")
 register_policy("team-ergodic-clarity", "agents.team:make_team_ergodic_clarity")

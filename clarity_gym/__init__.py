@@ -50,6 +50,8 @@ _ENTRY_POINTS = {
                 "clarity_gym.envs.landing.env:ClarityLandingVectorEnv"),
     "perceive": ("clarity_gym.envs.perceive.env:ClarityPerceiveEnv",
                  "clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv"),
+    "persistent": ("clarity_gym.envs.coverage.persistent:ClarityPersistentEnv",
+                   "clarity_gym.envs.coverage.persistent:ClarityPersistentVectorEnv"),
 }
 
 
@@ -67,6 +69,9 @@ ENV_SPECS = {
     "ClarityCoverage-v0": _spec("coverage"),
     "ClarityCoverageDecay-v0": _spec("coverage", **_DECAY_BENCHMARK),
     "ClarityFieldDecay-v0": _spec("coverage", **_FIELD_BENCHMARK),
+    # Persistent monitoring on a battery (docs/persistent.md): the decaying benchmark's robot and map over 600 s
+    # with a battery and a charging station; its defaults are PersistentConfig's.
+    "ClarityPersistent-v0": _spec("persistent"),
     # Robot teams on one clarity map (docs/teams.md): the Fig. 2 map with 4 robots spread along y = 0.2, and
     # the decaying benchmark above with 4 robots at random starts.
     "ClarityCoverageTeam-v0": _spec("team"),

@@ -8,6 +8,9 @@
   Sec. IV-D (:class:`clarity_gym.envs.landing.cbf.ActionShield`) applied to every action, as an action
   wrapper of a single env or of an SB3 ``VecEnv`` (training with the shield in the loop); ``info`` counts
   the interventions and infeasible steps.
+- :class:`EnergyReturn` (``ClarityPersistent-v0``): the energy filter
+  (:class:`clarity_gym.envs.coverage.energy.EnergyFilter`) applied to every action from the env's exact
+  state, so a return to a station stays possible; ``info`` counts the interventions.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from gymnasium.vector import AutoresetMode, VectorWrapper
 
 from .batching import batch_obs
 
-__all__ = ["LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VectorOracleGap", "gap"]
+__all__ = ["EnergyReturn", "LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VectorOracleGap", "gap"]
 
 
 def gap(q_final, oracle_value):
@@ -265,3 +268,54 @@ def VecLandingShield(venv, **cbf):
 
     return _VecLandingShield(venv)
 
+
+
+class EnergyReturn(gym.Wrapper):
+    """``ClarityPersistent-v0`` (any env whose model has a battery) with every action passed through the
+    energy filter (:class:`~clarity_gym.envs.coverage.energy.EnergyFilter`; keyword arguments ``margin``,
+    ``full``), evaluated on the env's own float64 state: the nominal action is kept while the return
+    inequality holds at the next step, else the robot flies to the nearest station and charges until full.
+    Usable in training (the learner acts, the filter guards).
+
+    ``info`` adds ``energy_intervened`` (the filter replaced the action this step), ``energy_returning``
+    (flying home or charging after this step) and the episode's running count ``energy_interventions``.
+    """
+
+    def __init__(self, env: gym.Env, *, margin: float | None = None, full: float = 1.0):
+        super().__init__(env)
+        self._kw = dict(margin=margin, full=full)
+        self._make()
+        self._returning = None
+        self.interventions = 0
+
+    def _make(self):
+        from .envs.coverage.energy import EnergyFilter
+
+        model = getattr(self.env.unwrapped, "model", None)
+        if getattr(model, "battery", None) is None:
+            raise ValueError(f"EnergyReturn needs an env with a battery (ClarityPersistent-v0), got "
+                             f"{type(self.env.unwrapped).__name__}")
+        self.filter = EnergyFilter(model, **self._kw)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        if kwargs.get("options"):  # the task may have changed: the filter follows its model
+            self._make()
+        self._returning = np.zeros((1, self.filter.N), bool)
+        self.interventions = 0
+        return obs, {**info, "energy_intervened": False, "energy_returning": False, "energy_interventions": 0.0}
+
+    def step(self, action):
+        from .envs.base import check_action
+
+        state = self.env.unwrapped.state
+        if state is None or self._returning is None:
+            raise RuntimeError("call reset() before step()")
+        a = check_action("action", action, self.action_space.shape)
+        safe, self._returning, hit = self.filter.filter(state.x, state.soc, a[None], self._returning)
+        changed = bool(hit.any())
+        self.interventions += changed
+        obs, reward, terminated, truncated, info = self.env.step(safe[0].reshape(self.action_space.shape))
+        return obs, reward, terminated, truncated, {**info, "energy_intervened": changed,
+                                                     "energy_returning": bool(self._returning.any()),
+                                                     "energy_interventions": float(self.interventions)}

@@ -8,6 +8,8 @@ _COVERAGE = ("clarity_gym.envs.coverage.env:ClarityCoverageEnv", "clarity_gym.en
 _TEAM = ("clarity_gym.envs.team.env:ClarityCoverageTeamEnv", "clarity_gym.envs.team.env:make_team_vector_env")
 _LANDING = ("clarity_gym.envs.landing.env:ClarityLandingEnv", "clarity_gym.envs.landing.env:ClarityLandingVectorEnv")
 _PERCEIVE = ("clarity_gym.envs.perceive.env:ClarityPerceiveEnv", "clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv")
+_PERSISTENT = ("clarity_gym.envs.coverage.persistent:ClarityPersistentEnv",
+               "clarity_gym.envs.coverage.persistent:ClarityPersistentVectorEnv")
 
 _DECAY = {
     "Q": 0.15, "R": 0.05, "grid_shape": (32, 32), "horizon": 10.0, "start": "random", "target": "random",
@@ -25,6 +27,7 @@ SNAPSHOT = {
     "ClarityCoverage-v0": (_COVERAGE, {}),
     "ClarityCoverageDecay-v0": (_COVERAGE, _DECAY),
     "ClarityFieldDecay-v0": (_COVERAGE, _FIELD),
+    "ClarityPersistent-v0": (_PERSISTENT, {}),
     "ClarityCoverageTeam-v0": (_TEAM, {}),
     "ClarityCoverageTeamDecay-v0": (_TEAM, _DECAY),
     "ClarityLanding-v0": (_LANDING, {}),

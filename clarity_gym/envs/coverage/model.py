@@ -15,6 +15,7 @@ from ..._backend import OnDevice, to_numpy
 from ...config import split_seed
 from ...grid import update_clarity_map
 from ..base import BatchState
+from .battery import Battery, has_battery
 from .config import RESET_KEYS, CoverageConfig
 from .field import FieldPart, rmse
 from .generator import make_decay, make_target
@@ -47,6 +48,8 @@ class CoverageState(BatchState):
     m_scale: np.ndarray | None = None  #: the field's standard deviation per env ``(B,)``
     S: np.ndarray | None = None  #: the joint covariance ``(B, n, n)`` of ``correlation="gp"``
     streams: np.ndarray | None = None  #: each env's noise stream for the truth (``field.noise``), with a ``field``
+    soc: np.ndarray | None = None  #: every robot's state of charge ``(B, N)`` float64, with a battery
+    time_charging: np.ndarray | None = None  #: every robot's seconds at a station so far ``(B, N)``, with a battery
 
 
 class CoverageModel(OnDevice):
@@ -55,7 +58,8 @@ class CoverageModel(OnDevice):
 
     Its parts: the robots (:class:`~clarity_gym.envs.coverage.robots.Robots`: per-robot dynamics, control
     limits, separation), their sensing (:class:`~clarity_gym.envs.coverage.robots.Sensing`: one robot's
-    window, fused rates, range-limited sharing) and the field (:class:`~clarity_gym.envs.coverage.field.FieldPart`).
+    window, fused rates, range-limited sharing), the field (:class:`~clarity_gym.envs.coverage.field.FieldPart`)
+    and, for a config with the battery keys, the battery (:class:`~clarity_gym.envs.coverage.battery.Battery`).
 
     ``device=None`` (default): numpy arrays. ``device="cpu"``, ``"cuda"``, ... (or a ``torch.device``):
     torch tensors on that device, the same equations through the numpy/torch-agnostic core.
@@ -78,6 +82,7 @@ class CoverageModel(OnDevice):
         if config.field is not None and self.device is not None:
             raise ValueError(f"config key 'field' {config.field!r} runs on the numpy backend: use device=None, got device={device!r}")
         self.field = None if config.field is None else FieldPart(self)
+        self.battery = Battery(self) if has_battery(config) else None
         #: The config's decay: a float, a (1, nx, ny) map on the model's backend, or None (drawn per episode).
         self._Q = None
         if isinstance(config.Q, np.ndarray):
@@ -210,7 +215,8 @@ class CoverageModel(OnDevice):
         deficit = deficit if self.device is None else deficit.double()
         if S is not None:
             q[...] = self.field.filter.clarity(S)
-        return CoverageState(x, q, q_target, steps, deficit, collisions, Q, m, mu, t0, scale, S, streams)
+        soc, charging = self.battery.reset(B) if self.battery is not None else (None, None)
+        return CoverageState(x, q, q_target, steps, deficit, collisions, Q, m, mu, t0, scale, S, streams, soc, charging)
 
     def decay(self, state: CoverageState):
         """The decay ``Q`` of every cell: ``state.Q`` (drawn maps), the config's map (broadcast to the batch)
@@ -238,7 +244,10 @@ class CoverageModel(OnDevice):
         a cell seen by several robots is shared by their rates) and ``collisions`` the robot pairs closer
         than ``min_separation`` after the move. Without a ``field`` the step draws no noise (``rngs`` is
         not read); with one, env ``i``'s measurement noise comes from ``rngs[i]`` and ``metrics["rmse"]``
-        is the estimate's error.
+        is the estimate's error. With a battery (:mod:`~clarity_gym.envs.coverage.battery`) every robot's
+        charge drains by ``(p_idle + p_move ||u||^2) dt / E_cap`` under its control ``u`` (plus the charge
+        at a station); a depletion terminates the env's episode and subtracts ``depletion_penalty`` from its
+        reward; ``metrics`` add ``soc``, ``depleted`` and ``time_charging``.
         """
         cfg = self.config
         Q = self.decay(state)
@@ -270,6 +279,13 @@ class CoverageModel(OnDevice):
             metrics.update({f"sensing_gain_{name}": sensed.gain[:, i] for i, name in enumerate(robot_names(self.n_robots))})
             if self.field is not None:
                 metrics["rmse"] = rmse(changes["m"], changes["mu"])
+        if self.battery is not None:  # drain and charge; a robot empty away from a station ends the episode
+            battery, empty = self.battery.step(state, x, self.control(action))
+            changes.update(battery)
+            depleted = empty.any(1)
+            terminated = terminated | depleted
+            reward = reward - cfg.depletion_penalty * depleted
+            metrics.update(self.battery.metrics(battery["soc"], battery["time_charging"], empty))
         truncated = step >= cfg.n_steps
         new = dataclasses.replace(state, x=x, q=q, step=step, deficit=deficit, collisions=collisions, **changes)
         return new, reward, terminated, truncated, metrics
@@ -287,6 +303,8 @@ class CoverageModel(OnDevice):
             out.update({f"sensing_gain_{name}": self.robots.zeros(B, "float64") for name in robot_names(self.n_robots)})
         if state.m is not None:
             out["rmse"] = rmse(state.m, state.mu)
+        if self.battery is not None:
+            out.update(self.battery.metrics(state.soc, state.time_charging, self.battery.depleted(state.soc, state.x)))
         return out
 
     def team_map(self, q):

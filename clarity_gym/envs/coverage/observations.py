@@ -20,6 +20,10 @@ With ``obs_keys`` (any type): ``"decay"`` adds the decay map ``Q`` (``dict``: `d
 `global_decay`, pooled) and ``"estimate"`` the filter's estimate of the field (`estimate` /
 `global_estimate`), both float32 boxes bounded only by float32's range.
 
+With a battery (``ClarityPersistent-v0``, :mod:`~clarity_gym.envs.coverage.battery`), every type ends with
+``soc`` (``Box(0, 1, (N,))``, the robots' states of charge) and ``station`` (``(2 N,)``: the offset from
+each robot to its nearest station, metres in ``dict``, ``2 offset / (high - low)`` in ``[-2, 2]`` in ``ego``).
+
 ``"flat"`` (:class:`clarity_gym.envs.flat.FlatObservation` of the ``dict`` type): the ``dict`` content as
 one float32 ``Box``, keys in the order ``state``, ``clarity``, ``target``, then the ``obs_keys`` maps in
 their order; ``"ego_flat"``: the ``ego`` content likewise (``position``, ``local_deficit``,
@@ -53,6 +57,12 @@ FLAT_TYPES = frozenset({"flat", "ego_flat"})
 #: Extra maps an observation can carry (config key ``obs_keys``): name -> (low, high) of its box.
 _BIG = float(np.finfo(np.float32).max)
 OBS_KEYS = {"decay": (0.0, _BIG), "estimate": (-_BIG, _BIG)}
+
+
+def _battery_parts(model, robots: int, scaled: bool) -> dict:
+    """With a battery, the boxes of ``soc`` and ``station`` (:meth:`Battery.parts`); else none."""
+    battery = getattr(model, "battery", None)
+    return {} if battery is None else battery.parts(robots, scaled)
 
 
 def _extra_maps(model, state) -> dict:
@@ -90,6 +100,7 @@ class DictObservation:
             "clarity": spaces.Box(0.0, 1.0, maps, np.float32),
             "target": spaces.Box(0.0, 1.0, shape, np.float32),
             **{k: spaces.Box(*OBS_KEYS[k], shape, np.float32) for k in model.config.obs_keys},
+            **_battery_parts(model, model.n_robots, scaled=False),
         }
 
     @staticmethod
@@ -111,12 +122,15 @@ class DictObservation:
         x = state.x.reshape(B, -1).astype(np.float32)
         # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
         np.minimum(np.maximum(x, model._obs_low, out=x), model._obs_high, out=x)
-        return {
+        out = {
             "state": x,
             "clarity": state.q.reshape(B, -1).astype(np.float32),
             "target": state.q_target.reshape(B, -1).astype(np.float32),
             **extra,
         }
+        if model.battery is not None:
+            out.update(model.battery.observe(state, scaled=False))
+        return out
 
 
 def obs_maps(observation: dict, grid_shape) -> tuple[np.ndarray, np.ndarray]:
@@ -267,7 +281,12 @@ def ego_from_dict(model, observation: dict) -> dict:
         raise ValueError(f"the ego observation needs {missing} in the dict observation: make the dict env with obs_keys={missing}")
     Q = np.asarray(observation["decay"], dtype=np.float64).reshape(shape) if "decay" in model.config.obs_keys else None
     mu = np.asarray(observation["estimate"], dtype=np.float64).reshape(shape) if "estimate" in model.config.obs_keys else None
-    return EgoObservation.observe(model, SimpleNamespace(x=x, q=q, q_target=qt, Q=Q, mu=mu))
+    out = EgoObservation.observe(model, SimpleNamespace(x=x, q=q, q_target=qt, Q=Q, mu=mu))
+    if getattr(model, "battery", None) is not None:  # the battery's entries, the offset scaled as the ego view's
+        out["soc"] = np.asarray(observation["soc"], np.float32).reshape(B, -1)
+        off = np.asarray(observation["station"], np.float64).reshape(B, -1, 2) * (2.0 / model.battery._extent)
+        out["station"] = np.clip(off, -2.0, 2.0).astype(np.float32).reshape(B, -1)
+    return out
 
 
 # ----------------------------------------------------------------------------- per-robot views
@@ -279,7 +298,7 @@ def robot_observation_parts(model) -> dict:
         parts = EgoObservation.parts(model.ego_model)
         if N > 1:
             parts["others"] = spaces.Box(-2.0, 2.0, (2 * (N - 1),), np.float32)
-        return parts
+        return {**parts, **_battery_parts(model, 1, scaled=True)}
     cells = (model._cells,)
     parts = {"state": spaces.Box(lo, hi, dtype=np.float32)}
     if N > 1:
@@ -287,7 +306,7 @@ def robot_observation_parts(model) -> dict:
     parts["clarity"] = spaces.Box(0.0, 1.0, cells, np.float32)
     parts["target"] = spaces.Box(0.0, 1.0, cells, np.float32)
     parts.update({k: spaces.Box(*OBS_KEYS[k], cells, np.float32) for k in model.config.obs_keys})
-    return parts
+    return {**parts, **_battery_parts(model, 1, scaled=False)}
 
 
 def robot_observation_space(model) -> spaces.Space:
@@ -358,6 +377,8 @@ def _robot_views(model, state) -> dict:
         out = {k: v.reshape(B, N, -1) for k, v in EgoObservation.observe(model.ego_model, flat).items()}
         if N > 1:
             out["others"] = _relative_positions(model, x)
+        if model.battery is not None:
+            out.update(model.battery.views(state, scaled=True))
         return out
     if model.device is not None:
         f32 = model.xp.float32
@@ -385,6 +406,8 @@ def _robot_views(model, state) -> dict:
     for k, v in _extra_maps(model, state).items():
         v = np.broadcast_to(v, (B, *cells)).reshape(B, -1).astype(np.float32)
         out[k] = np.repeat(v[:, None], N, axis=1)
+    if model.battery is not None:
+        out.update(model.battery.views(state, scaled=False))
     return out
 
 

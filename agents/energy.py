@@ -1,0 +1,119 @@
+"""``energy-return:nominal=SPEC``: any policy behind the energy filter of persistent monitoring
+(``ClarityPersistent-v0``; :class:`clarity_gym.envs.coverage.energy.EnergyFilter`, docs/persistent.md).
+
+Each step the nominal policy acts on the observation; the filter keeps its action while the return
+inequality ``s' >= sigma(x')`` holds at the next step, else flies to the nearest station at full speed
+and charges there until full, then hands back. Position and charge come from the observation (``state``
+of the ``dict`` form or ``position`` of the ``ego`` form, and ``soc``), float32, so the check adds a
+slack of ``1e-6``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from clarity_gym.envs.coverage.energy import EnergyFilter
+
+from .base import Policy, make_policy, wrong_env
+from .options import option_number, parse_options
+
+__all__ = ["EnergyReturnPolicy", "make_energy_return"]
+
+#: The check's slack for float32 observations of the position and the charge.
+OBS_SLACK = 1e-6
+_OPTIONS = {"margin": None, "full": 1.0}
+
+
+class EnergyReturnPolicy(Policy):
+    """A nominal policy filtered by :class:`~clarity_gym.envs.coverage.energy.EnergyFilter`.
+
+    ``last_info`` holds the last call's per-row ``intervened`` and ``returning``; ``episode_counts``
+    the ``interventions`` (robot steps where the fallback replaced the nominal action) since :meth:`reset`.
+    The recurrent state is the filter's mode ``returning (B, N)`` and the nominal's own (keys
+    ``nominal.<key>``).
+    """
+
+    name = "energy-return"
+
+    def __init__(self, observation_space, action_space, config=None, *, nominal: Policy, margin=None, full=1.0):
+        super().__init__(observation_space, action_space, config)
+        from clarity_gym.envs.coverage.battery import has_battery
+        from clarity_gym.envs.coverage.model import CoverageModel
+
+        if not has_battery(config):
+            raise wrong_env(self.name, "an env with a battery (ClarityPersistent-v0)", config)
+        keys = set(getattr(observation_space, "spaces", {}))
+        if "soc" not in keys or not ({"state"} <= keys or {"position"} <= keys):
+            raise ValueError(f"{self.name} needs the dict or ego observation (with 'soc' and 'state' or 'position'), "
+                             f"got {sorted(keys) if keys else type(observation_space).__name__}")
+        if not callable(getattr(nominal, "predict", None)):
+            raise ValueError(f"{self.name}: nominal must be a policy with predict() or a policy spec, got {nominal!r}")
+        self.nominal = nominal
+        self.model = CoverageModel(config)
+        self.filter = EnergyFilter(self.model, margin=margin, full=full, slack=OBS_SLACK)
+        self.last_info: dict = {}
+        self.episode_counts = {"interventions": 0}
+
+    def reset(self) -> None:
+        super().reset()
+        self.episode_counts = {"interventions": 0}
+        if callable(getattr(self.nominal, "reset", None)):
+            self.nominal.reset()
+
+    def initial_state(self, batch_size: int):
+        st = {"returning": np.zeros((batch_size, self.filter.N), bool)}
+        nom = self.nominal.initial_state(batch_size) if isinstance(self.nominal, Policy) else None
+        if isinstance(nom, dict):
+            st.update({f"nominal.{k}": v for k, v in nom.items()})
+        elif nom is not None:
+            st["nominal"] = nom
+        return st
+
+    def positions(self, observation) -> np.ndarray:
+        """The robots' states ``(B, N, n)`` from a batched observation."""
+        N, n = self.filter.N, self.model.state_dim
+        if "state" in observation:
+            return np.asarray(observation["state"], np.float64).reshape(-1, N, n)
+        lo, hi = self.model.grid.low, self.model.grid.high
+        pos = np.asarray(observation["position"], np.float64).reshape(-1, N, 2)
+        return lo + (pos + 1.0) * 0.5 * (hi - lo)
+
+    def act(self, observation, state, deterministic: bool = True):
+        B = len(np.asarray(observation["soc"]))
+        if isinstance(self.nominal, Policy):
+            nom = {k[len("nominal."):]: v for k, v in state.items() if k.startswith("nominal.")}
+            nom = nom or state.get("nominal")
+            a_nom, nom = self.nominal.act(observation, nom, deterministic)
+        else:  # an SB3 model
+            a_nom, nom = self.nominal.predict(observation, deterministic=deterministic)
+        x = self.positions(observation)
+        soc = np.asarray(observation["soc"], np.float64).reshape(B, self.filter.N)
+        a_nom = np.asarray(a_nom, np.float64).reshape(B, self.filter.N, self.model.control_dim)
+        action, returning, hit = self.filter.filter(x, soc, a_nom, state["returning"])
+        self.episode_counts["interventions"] += int(hit.sum())
+        self.last_info = {"intervened": hit.any(1), "returning": returning.any(1)}
+        out = {"returning": returning}
+        if isinstance(nom, dict):
+            out.update({f"nominal.{k}": v for k, v in nom.items()})
+        elif nom is not None:
+            out["nominal"] = nom
+        return action.reshape(B, *self.action_space.shape), out
+
+
+def make_energy_return(env, arg=None, **kwargs) -> EnergyReturnPolicy:
+    """Registry factory: ``"energy-return:nominal=ergodic-clarity"``, ``"energy-return:margin=0.05,full=0.9,
+    nominal=greedy"`` (everything after ``nominal=`` is the nominal's spec; default nominal
+    ``ergodic-clarity``); in Python ``nominal=`` may also be a policy object."""
+    arg, _, nominal_spec = (arg or "").partition("nominal=")
+    nominal = kwargs.pop("nominal", None)
+    if nominal_spec:
+        nominal = make_policy(nominal_spec.strip(), env)
+    elif isinstance(nominal, str):
+        nominal = make_policy(nominal, env)
+    elif nominal is None:
+        nominal = make_policy("ergodic-clarity", env)
+    opts = {**parse_options(arg.rstrip(" ,;"), _OPTIONS, "energy-return"), **kwargs}
+    if opts["margin"] is not None:
+        option_number("energy-return", "margin", opts["margin"], low=0, high=1, high_open=True)
+    option_number("energy-return", "full", opts["full"], low=0, low_open=True, high=1)
+    return EnergyReturnPolicy.from_env(env, nominal=nominal, **opts)
