@@ -8,7 +8,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import batch_space
 
 import clarity_gym
-from clarity_gym.envs.base import ModelVectorEnv
+from clarity_gym.envs.vector import ModelVectorEnv
 from test_vector_env import assert_same, random_actions
 
 #: Per id: shared config (short episodes) and per-env reset-time configs, so that the envs end their

@@ -29,7 +29,7 @@ import numpy as np
 from .._backend import Backend, to_numpy
 from ..config import from_overrides
 
-__all__ = ["BatchState", "Masked", "check_action", "ModelEnv", "ModelVectorEnv", "reset_each", "row_info", "row_normals"]
+__all__ = ["BatchState", "Masked", "check_action", "ModelEnv", "reset_each", "row_info", "row_normals"]
 
 
 class BatchState:
@@ -291,5 +291,3 @@ class ModelEnv(_DropsViewer, gym.Env):
             self._viewer.close()
             self._viewer = None
 
-
-from .vector import ModelVectorEnv  # noqa: E402  (the vector shell builds on the classes above)

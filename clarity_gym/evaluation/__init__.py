@@ -8,7 +8,8 @@ Everything here runs any object with Stable-Baselines3's ``predict``; the regist
 """
 
 from .chunks import DEFAULT_CHUNK, Chunk, ChunkResult, RunRecord, plan_chunks, run_chunk, run_local
-from .harness import EvaluationResult, evaluate, task_metrics
+from .harness import EvaluationResult, evaluate
+from .headline import task_metrics
 from .report import CsvWriter, default_metric, format_table, plot_metric, write_csv
 from .runner import Episode, iter_episodes, rollout, run_episodes, scalar_entries
 from .stats import (

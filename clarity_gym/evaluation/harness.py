@@ -13,9 +13,10 @@ import numpy as np
 
 from .._signals import held_signals
 from .chunks import DEFAULT_CHUNK, ChunkResult, RunRecord, plan_chunks, run_local
+from .headline import task_metrics
 from .runner import rollout, scalar_entries
 
-__all__ = ["MAX_RUNS", "EvaluationResult", "RunRecord", "check_runs", "evaluate", "task_metrics"]
+__all__ = ["MAX_RUNS", "EvaluationResult", "RunRecord", "check_runs", "evaluate"]
 
 #: Runs (policies x seeds) an evaluation or a sweep (cells x seeds) does unless told more (``--max-runs``).
 MAX_RUNS = 100_000
@@ -29,12 +30,6 @@ def check_runs(what: str, runs: int, max_runs: int | None, flag: str = "max_runs
                          f"{flag}{' ' if flag.startswith('-') else '='}{runs} to run them")
 
 
-def task_metrics(env) -> tuple[str, ...]:
-    """The headline metrics ``env``'s task declares (its config class's ``METRICS``; the coverage ones,
-    :data:`~.stats.SUMMARY_METRICS`, when it declares none)."""
-    from .stats import SUMMARY_METRICS
-
-    return tuple(getattr(type(getattr(env.unwrapped, "config", None)), "METRICS", SUMMARY_METRICS))
 
 
 @dataclass
@@ -45,7 +40,7 @@ class EvaluationResult:
     env_kwargs: dict
     runs: list[RunRecord] = field(default_factory=list)
     interrupted: bool = False
-    #: The task's headline metrics (:func:`task_metrics`) that the env records: the table's and plot's
+    #: The task's headline metrics (:func:`~.headline.task_metrics`) that the env records: the table's and plot's
     #: default, and each run's first metrics (so the CSV's first columns).
     headline: list[str] = field(default_factory=list)
 

@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .headline import SUMMARY_METRICS  # re-exported: the table's default metrics
+
 if TYPE_CHECKING:
     from .harness import EvaluationResult
 
@@ -22,9 +24,6 @@ __all__ = [
     "student_t_975",
     "summary_rows",
 ]
-
-#: Summary metrics, in table order, when the env's info has them.
-SUMMARY_METRICS = ("mean_error", "mean_deficit")
 
 
 #: Two-sided 95% Student-t quantiles t_{0.975, df} for df = 1..30.
@@ -166,3 +165,4 @@ def seed_independent_policies(result: EvaluationResult) -> list[str]:
         ):
             out.append(spec)
     return out
+

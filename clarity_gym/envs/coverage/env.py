@@ -3,7 +3,8 @@ its native vector env, both shells over :class:`~clarity_gym.envs.coverage.model
 
 from __future__ import annotations
 
-from ..base import ModelEnv, ModelVectorEnv
+from ..base import ModelEnv
+from ..vector import ModelVectorEnv
 from .config import RESET_KEYS, SPACE_KEYS, CoverageConfig
 from .model import CoverageModel
 from .viewer import CoverageViewer
@@ -95,7 +96,7 @@ class ClarityCoverageEnv(ModelEnv):
 class ClarityCoverageVectorEnv(ModelVectorEnv):
     """``num_envs`` coverage tasks (:class:`ClarityCoverageEnv`) on one leading batch axis.
 
-    Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.base.ModelVectorEnv`.
+    Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.vector.ModelVectorEnv`.
     ``dtype``: float type of the clarity and target maps, ``"float32"`` (default, half the memory
     traffic; observations agree with the single env's to float32 rounding) or ``"float64"`` (bitwise
     parity). Rewards and infos are float64 either way. ``device="cpu"`` / ``"cuda"`` runs the batch on

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..base import ModelEnv, ModelVectorEnv
+from ..base import ModelEnv
+from ..vector import ModelVectorEnv
 from .config import RESET_KEYS, SPACE_KEYS, LandingConfig
 from .model import REWARD_TERMS, LandingModel
 from .viewer import LandingViewer
@@ -91,7 +92,7 @@ class ClarityLandingEnv(ModelEnv):
 class ClarityLandingVectorEnv(ModelVectorEnv):
     """``num_envs`` landing tasks (:class:`ClarityLandingEnv`) on one leading batch axis (numpy, float64).
 
-    Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.base.ModelVectorEnv`.
+    Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.vector.ModelVectorEnv`.
     """
 
     env_cls = ClarityLandingEnv

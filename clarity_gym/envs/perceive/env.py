@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..base import ModelEnv, ModelVectorEnv
+from ..base import ModelEnv
+from ..vector import ModelVectorEnv
 from .config import RESET_KEYS, SPACE_KEYS, PerceiveConfig
 from .model import PerceiveModel
 from .viewer import PerceiveViewer
@@ -92,7 +93,7 @@ class ClarityPerceiveEnv(ModelEnv):
 
 class ClarityPerceiveVectorEnv(ModelVectorEnv):
     """``num_envs`` perceivability tasks (:class:`ClarityPerceiveEnv`) on one leading batch axis (numpy,
-    float64). Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.base.ModelVectorEnv`.
+    float64). Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.vector.ModelVectorEnv`.
     """
 
     env_cls = ClarityPerceiveEnv

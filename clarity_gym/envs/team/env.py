@@ -10,7 +10,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..base import ModelEnv, ModelVectorEnv, check_action
+from ..base import ModelEnv, check_action
+from ..vector import ModelVectorEnv
 from ..coverage.env import ClarityCoverageEnv
 from .config import RESET_KEYS, SPACE_KEYS, TeamConfig
 from .model import TeamModel, robot_names
@@ -131,7 +132,7 @@ class ClarityCoverageTeamEnv(ModelEnv):
 class ClarityCoverageTeamVectorEnv(ModelVectorEnv):
     """``num_envs`` teams (:class:`ClarityCoverageTeamEnv`) on one leading batch axis.
 
-    Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.base.ModelVectorEnv`.
+    Arguments, seeding, autoreset and info layout: :class:`~clarity_gym.envs.vector.ModelVectorEnv`.
     ``dtype``: the maps' float type, ``"float32"`` (default) or ``"float64"`` (bitwise parity with single
     envs). ``device=``: torch tensors on that device (the same model; a ``field`` stays on numpy).
     ``env_configs``: per-env ``start``, ``heading``, ``target``, ``target_kwargs``, ``q0``,
