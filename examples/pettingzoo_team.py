@@ -11,6 +11,7 @@ Run: ``python examples/pettingzoo_team.py --steps 100``.
 from __future__ import annotations
 
 import argparse
+import warnings
 
 import numpy as np
 from pettingzoo.test import parallel_api_test
@@ -44,7 +45,9 @@ def main(argv=None) -> dict:
     """Run one episode; returns the team return, steps and each robot's summed sensing gain."""
     args = parse_args(argv)
     if not args.no_api_test:
-        parallel_api_test(parallel_env(ENV_ID, obs_type="ego"), num_cycles=20)
+        with warnings.catch_warnings():  # its probe resets with options={"options": 1}, which the env ignores
+            warnings.filterwarnings("ignore", message=".*reset options .* are not config keys")
+            parallel_api_test(parallel_env(ENV_ID, obs_type="ego"), num_cycles=20)
     env = parallel_env(ENV_ID, obs_type="ego")
     rng = np.random.default_rng(args.seed)
     obs, infos = env.reset(seed=args.seed)

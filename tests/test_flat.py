@@ -114,7 +114,8 @@ def test_team_per_robot_flat_views(obs_type):
 
     base = "dict" if obs_type == "flat" else "ego"
     kw = {"grid_shape": (12, 10), "n_robots": 3}
-    parallel_api_test(parallel_env("ClarityCoverageTeam-v0", obs_type=obs_type, **kw), num_cycles=30)
+    with pytest.warns(UserWarning, match="not config keys"):  # the API test resets with options={"options": 1}
+        parallel_api_test(parallel_env("ClarityCoverageTeam-v0", obs_type=obs_type, **kw), num_cycles=30)
     pz, ref = parallel_env("ClarityCoverageTeam-v0", obs_type=obs_type, **kw), parallel_env("ClarityCoverageTeam-v0", obs_type=base, **kw)
     layout = pz.env.model.robot_flat_layout()
     assert layout == ref.env.model.robot_flat_layout() and layout[-1][0] == ("target" if base == "dict" else "others")

@@ -70,11 +70,13 @@ def test_clarity_follows_the_exact_step_and_h_is_the_paper_constraint():
         x = env.unwrapped._state.x[0].copy()
         q = env.unwrapped._state.q[0]
         gamma = cfg.C**2 / (cfg.R0 + cfg.R1 * x[1] ** 2)
-        _, _, _, _, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
         assert info["clarity"] == pytest.approx(float(clarity_step(q, gamma, cfg.Q, cfg.dt)), rel=1e-14)
         x2 = env.unwrapped._state.x[0, 1]
         assert info["h"] == pytest.approx(info["clarity"] - 4 / (4 + x2**2), rel=1e-14)
         assert info["sigma"] == pytest.approx(math.sqrt(1 / info["clarity"] - 1))
+        if term or trunc:  # random thrusts may crash it: the episode ends there
+            break
 
 
 def test_clarity_rises_as_the_vehicle_descends():

@@ -182,7 +182,7 @@ def test_fig3_script_small(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "closed-loop q(T)" in out and out.count("solved in") == 2 and "cache" not in out
     # the second run solves nothing: it says where the value came from, not a solve time
-    again = mod.main(argv)
+    again = mod.main([*argv, "--beam", "1"])
     assert all(r["cached"] for r in again.values())
     out = capsys.readouterr().out
     assert out.count("value from the cache") == 2 and "solved in" not in out

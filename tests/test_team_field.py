@@ -55,6 +55,8 @@ def test_one_robot_with_a_field_is_the_coverage_env_step_for_step(kwargs):
         _same_obs(o1, o2)
         assert (r1, te1, tr1) == (r2, te2, tr2)
         assert {k: i1[k] for k in i2} == i2, t
+        if te2 or tr2:
+            break
     s1, s2 = team.unwrapped.state, single.unwrapped.state
     for name in ("q", "m", "mu", "Q"):
         np.testing.assert_array_equal(getattr(s1, name), getattr(s2, name), err_msg=name)
