@@ -39,6 +39,9 @@ class PersistentConfig(CoverageConfig, BatteryKeys):
     horizon: float = 600.0
     terminate_at_target: bool = False
 
+    #: The headline metrics: the share of depleted episodes, the mean clarity deficit, the time charging.
+    METRICS = ("depleted", "mean_deficit", "time_charging")
+
     def __post_init__(self):
         super().__post_init__()
         self.check_battery()
