@@ -19,6 +19,7 @@ CASES = {
         [{"target": "uniform", "target_kwargs": {"level": 0.09}}, {"start": "random", "target": "random"}, {}],
     ),
     "ClarityCoverageDecay-v0": ({"horizon": 0.9}, [{}, {"q0": 0.5}, {"start": (0.1, 0.9)}]),
+    "ClarityPersistent-v0": ({"horizon": 0.9}, [{}, {"q0": 0.5}, {"start": (0.1, 0.9)}]),
     "ClarityFieldDecay-v0": (
         {"horizon": 0.9, "grid_shape": (12, 12)},
         [{}, {"q0": 0.5}, {"split": "test", "start": (0.1, 0.9), "target_kwargs": {"level": 0.3}}],
@@ -53,7 +54,7 @@ def test_every_id_has_a_case_and_a_native_vector_env():
 
 def _parity(env_id, mode, steps=60, seed=11):
     shared, per_env = CASES[env_id]
-    kw = {"dtype": "float64"} if env_id.startswith(("ClarityCoverage", "ClarityField")) else {}
+    kw = {"dtype": "float64"} if env_id.startswith(("ClarityCoverage", "ClarityField", "ClarityPersistent")) else {}
     vec = gym.make_vec(env_id, num_envs=len(per_env), autoreset_mode=mode, env_configs=per_env, chunk_size=2, **kw, **shared)
     ref = SyncVectorEnv([lambda c=c: gym.make(env_id, **shared, **c) for c in per_env], autoreset_mode=mode)
     obs_v, info_v = vec.reset(seed=seed)
