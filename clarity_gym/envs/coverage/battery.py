@@ -127,8 +127,10 @@ class BatteryKeys:
                 where = "the farthest point of the domain" if random else "the start"
                 raise ValueError(
                     f"config key 'battery_capacity' ({self.battery_capacity:g} kJ) cannot reach the nearest station "
-                    f"from {where} ({d:.4g} m at max_speed {v:g} m/s): the return needs a state of charge of "
-                    f"{need:.4g} with return_margin {self.return_margin:g}, soc0 is {self.soc0:g}")
+                    f"from {where} ({d:.4g} m at max_speed {v:g} m/s, p_idle {self.p_idle:g} kW, p_move "
+                    f"{self.p_move:g} kW s^2/m^2): the return needs a state of charge of {need:.4g} with "
+                    f"return_margin {self.return_margin:g}, soc0 is {self.soc0:g} (config keys 'battery_capacity', "
+                    f"'p_idle', 'p_move', 'max_speed', 'soc0', 'return_margin', 'station', 'start')")
 
     @property
     def stations(self) -> np.ndarray:
