@@ -27,6 +27,7 @@ __all__ = [
     "batch_obs",
     "unbatch_obs",
     "residual_action",
+    "split_nominal",
 ]
 
 
@@ -169,3 +170,18 @@ def make_policy(spec: str, env, **kwargs) -> Policy:
 def policy_factories(specs) -> dict[str, Callable]:
     """``{spec: env -> make_policy(spec, env)}``, e.g. the ``policies`` of :func:`clarity_gym.evaluation.evaluate`."""
     return {spec: functools.partial(make_policy, spec) for spec in specs}
+
+
+def split_nominal(arg: str | None, kwargs: dict, env, default: str | None = None):
+    """``(options text, nominal policy)`` of a filter's spec argument: everything after ``nominal=`` is the
+    nominal's spec (``"margin=0.01,nominal=ppo:PATH"``); in Python ``kwargs["nominal"]`` (popped) may be a
+    spec or a policy object; ``default`` is the nominal's spec when none is given (``None``: no nominal)."""
+    arg, _, spec = (arg or "").partition("nominal=")
+    nominal = kwargs.pop("nominal", None)
+    if spec:
+        nominal = make_policy(spec.strip(), env)
+    elif isinstance(nominal, str):
+        nominal = make_policy(nominal, env)
+    elif nominal is None and default is not None:
+        nominal = make_policy(default, env)
+    return arg.rstrip(" ,;"), nominal

@@ -199,17 +199,10 @@ def make_cbf_qp(env, arg=None, **kwargs) -> CBFQPPolicy:
     :class:`NominalGains` field for the nominal controller it filters). ``nominal=SPEC`` filters another
     policy instead, given last: ``"cbf-qp:margin=0.01,nominal=ppo:PATH"`` (everything after ``nominal=`` is
     the nominal's spec); in Python ``nominal=`` may also be a policy object."""
-    arg, _, nominal_spec = (arg or "").partition("nominal=")
-    nominal = kwargs.pop("nominal", None)
-    if nominal_spec:
-        from .base import make_policy
+    from .base import split_nominal
 
-        nominal = make_policy(nominal_spec.strip(), env)
-    elif isinstance(nominal, str):
-        from .base import make_policy
-
-        nominal = make_policy(nominal, env)
-    opts = parse_options(arg.rstrip(" ,;"), {**_GAIN_OPTIONS, **_CBF_OPTIONS}, "cbf-qp")
+    arg, nominal = split_nominal(arg, kwargs, env)
+    opts = parse_options(arg, {**_GAIN_OPTIONS, **_CBF_OPTIONS}, "cbf-qp")
     gains, rest = _split_gains({**opts, **kwargs})
     if nominal is not None and not callable(getattr(nominal, "predict", None)):
         raise ValueError(f"cbf-qp: nominal must be a policy with predict() or a policy spec, got {nominal!r}")

@@ -14,7 +14,7 @@ import numpy as np
 
 from clarity_gym.envs.coverage.energy import EnergyFilter
 
-from .base import Policy, make_policy, wrong_env
+from .base import Policy, split_nominal, wrong_env
 from .options import option_number, parse_options
 
 __all__ = ["EnergyReturnPolicy", "make_energy_return"]
@@ -104,15 +104,8 @@ def make_energy_return(env, arg=None, **kwargs) -> EnergyReturnPolicy:
     """Registry factory: ``"energy-return:nominal=ergodic-clarity"``, ``"energy-return:margin=0.05,full=0.9,
     nominal=greedy"`` (everything after ``nominal=`` is the nominal's spec; default nominal
     ``ergodic-clarity``); in Python ``nominal=`` may also be a policy object."""
-    arg, _, nominal_spec = (arg or "").partition("nominal=")
-    nominal = kwargs.pop("nominal", None)
-    if nominal_spec:
-        nominal = make_policy(nominal_spec.strip(), env)
-    elif isinstance(nominal, str):
-        nominal = make_policy(nominal, env)
-    elif nominal is None:
-        nominal = make_policy("ergodic-clarity", env)
-    opts = {**parse_options(arg.rstrip(" ,;"), _OPTIONS, "energy-return"), **kwargs}
+    arg, nominal = split_nominal(arg, kwargs, env, default="ergodic-clarity")
+    opts = {**parse_options(arg, _OPTIONS, "energy-return"), **kwargs}
     if opts["margin"] is not None:
         option_number("energy-return", "margin", opts["margin"], low=0, high=1, high_open=True)
     option_number("energy-return", "full", opts["full"], low=0, low_open=True, high=1)
