@@ -129,6 +129,8 @@ def test_readme_says_flatten_before_normalize():
 def test_normalize_observation_after_flatten():
     with pytest.raises(ValueError, match="shape"):  # why the README says to flatten first
         NormalizeObservation(gym.make("clarity_gym:ClarityCoverage-v0"))
+    flat = NormalizeObservation(gym.make("clarity_gym:ClarityCoverage-v0", obs_type="flat"))  # or made flat
+    assert flat.reset(seed=0)[0].shape == flat.observation_space.shape
     env = NormalizeObservation(FlattenObservation(gym.make("clarity_gym:ClarityCoverage-v0")))
     obs, _ = env.reset(seed=0)
     for _ in range(5):
