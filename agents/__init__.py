@@ -15,6 +15,8 @@ register_policy("hjb", "agents.hjb:make_hjb")  # "hjb", "hjb:beam=1000", "hjb:lo
 register_policy("fly-and-stay", "agents.heuristics:make_fly_and_stay")  # heuristic: fly to the square and stay
 # Persistent monitoring on a battery (ClarityPersistent-v0): any policy behind the energy-return filter.
 register_policy("energy-return", "agents.energy:make_energy_return")  # "energy-return:nominal=ergodic-clarity"
+register_policy("periodic-return", "agents.persistent:make_periodic_return")  # "periodic-return:period=60,nominal=greedy"
+register_policy("dwell-and-move", "agents.persistent:make_dwell_and_move")  # Fig. 1's T* per cell, behind energy-return
 # Robot teams (ClarityCoverageTeam-v0, ...; agents/team.py): multi-agent ergodic, greedy with assignment, Lloyd.
 register_policy("team-ergodic-uniform", "agents.team:make_team_ergodic_uniform")
 register_policy("team-ergodic-clarity", "agents.team:make_team_ergodic_clarity")

@@ -27,6 +27,7 @@ __all__ = [
     "closed_form_clarity",
     "steady_state_clarity",
     "time_to_clarity",
+    "optimal_dwell_time",
     "covariance_rate",
     "covariance_step",
     "clarity_rate_vector",
@@ -301,6 +302,36 @@ def time_to_clarity(q0, q_target, gamma, Q):
 
 
 # --------------------------------------------------------------------------- vector case (Theorem 2)
+def optimal_dwell_time(q0, gamma, Q, p0, p1, t_max: float = 1e4, iters: int = 90):
+    """The dwell time ``T* = argmax_T q(T) / E(T)`` over ``[0, t_max]`` (the paper's Fig. 1): clarity per
+    energy for a robot that spends ``E(T) = p0 + p1 T`` to reach a site (``p0 >= 0``) and hover there ``T``
+    seconds (``p1 > 0``) while clarity rises from ``q0`` by the exact step ``q(T) = clarity_step(q0, gamma,
+    Q, T)``. ``q`` is concave in ``T`` and ``E`` affine and positive, so ``q / E`` is unimodal; a golden-section
+    search finds ``T*`` to ``t_max * 0.618**iters`` (numpy; broadcasts over ``q0, gamma, Q, p0, p1``). ``T* = 0``
+    where hovering never pays (``q0 / p0`` is the maximum)."""
+    q0, gamma, Q, p0, p1 = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (q0, gamma, Q, p0, p1)))
+    if np.any(p0 < 0) or np.any(~(p1 > 0)) or not t_max > 0:
+        raise ValueError(f"optimal_dwell_time needs p0 >= 0, p1 > 0 and t_max > 0, got p0={p0!r}, p1={p1!r}, "
+                         f"t_max={t_max!r}")
+
+    def ratio(t):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return clarity_step(q0, gamma, Q, t) / (p0 + p1 * t)
+
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = np.zeros(q0.shape), np.full(q0.shape, float(t_max))
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = ratio(c), ratio(d)
+    for _ in range(iters):
+        left = fc >= fd  # the maximum lies in [a, d]
+        a, b = np.where(left, a, c), np.where(left, d, b)
+        c_new, d_new = b - g * (b - a), a + g * (b - a)
+        fc, fd = np.where(left, ratio(c_new), fd), np.where(left, fc, ratio(d_new))
+        c, d = np.where(left, c_new, d), np.where(left, c, d_new)
+    t = 0.5 * (a + b)
+    return float(t) if t.ndim == 0 else t
+
+
 def covariance_rate(P, A, C, R, Q):
     """Kalman covariance dynamics ``dP/dt = A P + P A^T + Q - P C^T R^{-1} C P`` (eq. dotP).
 
