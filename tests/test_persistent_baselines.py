@@ -146,3 +146,22 @@ def test_script_runs(capsys):
                      "--policies", "periodic-return:period=2,nominal=greedy,dwell-and-move"]) == 0
     out = capsys.readouterr().out
     assert "periodic-return:period=2,nominal=greedy" in out and "dwell-and-move" in out and "0/1" in out
+
+
+@pytest.mark.parametrize("spec", ["periodic-return:period=5,nominal=greedy", "dwell-and-move"])
+def test_batched_equals_single(spec):
+    """A batch of 3 in the native vector env acts as the same policy run alone on each seed."""
+    kw = {"grid_shape": (8, 8), "horizon": 30.0}
+    venv, env = gym.make_vec("ClarityPersistent-v0", num_envs=3, **kw), gym.make("ClarityPersistent-v0", **kw)
+    pv, p1 = agents.make_policy(spec, venv), agents.make_policy(spec, env)
+    obs, _ = venv.reset(seed=[0, 1, 2])
+    batch = []
+    for _ in range(100):
+        a, _ = pv.predict(obs)
+        batch.append(a[1])
+        obs, *_ = venv.step(a)
+    o, _ = env.reset(seed=1)
+    for t in range(100):
+        a, _ = p1.predict(o)
+        np.testing.assert_array_equal(a, batch[t])
+        o, *_ = env.step(a)
