@@ -52,6 +52,8 @@ _ENTRY_POINTS = {
                  "clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv"),
     "persistent": ("clarity_gym.envs.coverage.persistent:ClarityPersistentEnv",
                    "clarity_gym.envs.coverage.persistent:ClarityPersistentVectorEnv"),
+    "persistent_team": ("clarity_gym.envs.team.persistent:ClarityPersistentTeamEnv",
+                        "clarity_gym.envs.team.persistent:make_vector_env"),
 }
 
 
@@ -72,6 +74,8 @@ ENV_SPECS = {
     # Persistent monitoring on a battery (docs/persistent.md): the decaying benchmark's robot and map over 600 s
     # with a battery and a charging station; its defaults are PersistentConfig's.
     "ClarityPersistent-v0": _spec("persistent"),
+    # Its team (the mEclares setting): 3 robots sharing the station, which charges one at a time.
+    "ClarityPersistentTeam-v0": _spec("persistent_team"),
     # Robot teams on one clarity map (docs/teams.md): the Fig. 2 map with 4 robots spread along y = 0.2, and
     # the decaying benchmark above with 4 robots at random starts.
     "ClarityCoverageTeam-v0": _spec("team"),

@@ -10,6 +10,8 @@ _LANDING = ("clarity_gym.envs.landing.env:ClarityLandingEnv", "clarity_gym.envs.
 _PERCEIVE = ("clarity_gym.envs.perceive.env:ClarityPerceiveEnv", "clarity_gym.envs.perceive.env:ClarityPerceiveVectorEnv")
 _PERSISTENT = ("clarity_gym.envs.coverage.persistent:ClarityPersistentEnv",
                "clarity_gym.envs.coverage.persistent:ClarityPersistentVectorEnv")
+_PERSISTENT_TEAM = ("clarity_gym.envs.team.persistent:ClarityPersistentTeamEnv",
+                    "clarity_gym.envs.team.persistent:make_vector_env")
 
 _DECAY = {
     "Q": 0.15, "R": 0.05, "grid_shape": (32, 32), "horizon": 10.0, "start": "random", "target": "random",
@@ -28,6 +30,7 @@ SNAPSHOT = {
     "ClarityCoverageDecay-v0": (_COVERAGE, _DECAY),
     "ClarityFieldDecay-v0": (_COVERAGE, _FIELD),
     "ClarityPersistent-v0": (_PERSISTENT, {}),
+    "ClarityPersistentTeam-v0": (_PERSISTENT_TEAM, {}),
     "ClarityCoverageTeam-v0": (_TEAM, {}),
     "ClarityCoverageTeamDecay-v0": (_TEAM, _DECAY),
     "ClarityLanding-v0": (_LANDING, {}),

@@ -20,6 +20,8 @@ CASES = {
     ),
     "ClarityCoverageDecay-v0": ({"horizon": 0.9}, [{}, {"q0": 0.5}, {"start": (0.1, 0.9)}]),
     "ClarityPersistent-v0": ({"horizon": 0.9}, [{}, {"q0": 0.5}, {"start": (0.1, 0.9)}]),
+    "ClarityPersistentTeam-v0": ({"horizon": 0.9, "grid_shape": (12, 12)},
+                                 [{}, {"q0": 0.5}, {"start": ((0.1, 0.9), (0.0, 0.0), (0.0, 0.01))}]),
     "ClarityFieldDecay-v0": (
         {"horizon": 0.9, "grid_shape": (12, 12)},
         [{}, {"q0": 0.5}, {"split": "test", "start": (0.1, 0.9), "target_kwargs": {"level": 0.3}}],

@@ -8,8 +8,14 @@ State of charge ``s in [0, 1]`` per robot, ``(B, N)``. Over one step of ``dt`` w
 
 (``p_idle`` kW to stay aloft, ``p_move`` kW per (m/s)^2, ``E_cap`` kJ), exact for constant ``u``; a robot
 whose position at the start of the step lies within ``charge_radius`` of a station gains ``charge_rate``
-per second on top. ``s`` is kept in ``[0, 1]``. A robot with ``s <= 0`` after the step, farther than
+per second on top (the queue: a station charges one robot at a time, below). ``s`` is kept in ``[0, 1]``. A robot with ``s <= 0`` after the step, farther than
 ``charge_radius`` from every station, is depleted: the episode terminates.
+
+Queue (several robots, ``ClarityPersistentTeam-v0``). A station charges one robot per step: of the robots
+within ``charge_radius`` of it at the start of the step, the one that arrived first (has been within the
+radius for the most consecutive steps), ties by robot index; the others wait (they drain as hovering
+robots do, and an empty robot at a station is not depleted). One robot alone is always charged, so a
+single robot's battery is the same as without the queue.
 
 :class:`BatteryKeys` is the config mixin holding the keys (validated, each error naming its key);
 :class:`Battery` is the model part (numpy backend) that :class:`~clarity_gym.envs.coverage.model.CoverageModel`
@@ -174,9 +180,31 @@ class Battery:
         return self.nearest(x)[1] <= self.config.charge_radius
 
     # -- dynamics ---------------------------------------------------------------------------------
-    def reset(self, B: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(soc, time_charging)`` at reset, each ``(B, N)``."""
-        return np.full((B, self.n), self.config.soc0), np.zeros((B, self.n))
+    def reset(self, B: int) -> tuple[np.ndarray, ...]:
+        """``(soc, time_charging, time_waiting, arrival)`` at reset, each ``(B, N)`` (``arrival`` -1: the
+        step each robot's stay at a station began, none yet)."""
+        z = np.zeros((B, self.n))
+        return np.full((B, self.n), self.config.soc0), z, z.copy(), np.full((B, self.n), -1, np.int64)
+
+    def queue(self, x, arrival, step):
+        """``(charging, waiting, arrival')``, each ``(B, N)``, for positions ``x (B, N, >=2)``: the robot of
+        each station that charges this step (the earliest ``arrival'``, ties by index), the others at a
+        station, and each robot's arrival step (``arrival`` kept through a stay, else ``step``; -1 away)."""
+        d = np.sqrt(((self.stations - np.asarray(x)[..., None, :2]) ** 2).sum(-1))  # (B, N, K)
+        k = d.argmin(-1)
+        at = np.take_along_axis(d, k[..., None], -1)[..., 0] <= self.config.charge_radius
+        arr = np.where(at, np.where(arrival >= 0, arrival, np.asarray(step)[:, None]), -1)
+        if self.n == 1:
+            return at, np.zeros_like(at), arr
+        key = arr * self.n + np.arange(self.n)  # arrival first, then index
+        big = np.iinfo(np.int64).max
+        charging = np.zeros_like(at)
+        rows = np.arange(len(at))
+        for s in range(len(self.stations)):
+            mask = at & (k == s)
+            win = np.where(mask, key, big).argmin(1)
+            charging[rows, win] |= mask[rows, win]
+        return charging, at & ~charging, arr
 
     def drain(self, u):
         """The state of charge one step of physical controls ``u (..., m)`` costs: ``(p_idle + p_move
@@ -184,10 +212,11 @@ class Battery:
         cfg = self.config
         return (cfg.p_idle + cfg.p_move * (np.asarray(u) ** 2).sum(-1)) * (cfg.dt / cfg.battery_capacity)
 
-    def next_soc(self, soc, x, u):
+    def next_soc(self, soc, x, u, charging=None):
         """``(soc', charging)``: the state of charge after one step from positions ``x`` under controls
-        ``u`` (drain, plus ``charge_rate dt`` where ``x`` is at a station), kept in ``[0, 1]``."""
-        charging = self.at_station(x)
+        ``u`` (drain, plus ``charge_rate dt`` where ``charging``, default: where ``x`` is at a station),
+        kept in ``[0, 1]``."""
+        charging = self.at_station(x) if charging is None else charging
         s = soc - self.drain(u) + np.where(charging, self.config.charge_rate * self.config.dt, 0.0)
         return np.minimum(np.maximum(s, 0.0), 1.0), charging
 
@@ -196,22 +225,30 @@ class Battery:
         return (soc <= 0.0) & ~self.at_station(x)
 
     def step(self, state, x_new, u) -> tuple[dict, np.ndarray]:
-        """One step of every robot's battery: ``(changes, depleted)`` with the state's new ``soc`` and
-        ``time_charging`` ``(B, N)`` and, per robot, depletion ``(B, N)``."""
-        soc, charging = self.next_soc(state.soc, state.x, u)
-        time_charging = state.time_charging + np.where(charging, self.config.dt, 0.0)
-        return {"soc": soc, "time_charging": time_charging}, self.depleted(soc, x_new)
+        """One step of every robot's battery: ``(changes, depleted)`` with the state's new ``soc``,
+        ``time_charging``, ``time_waiting`` and ``arrival`` ``(B, N)`` (the queue, :meth:`queue`) and, per
+        robot, depletion ``(B, N)``."""
+        charging, waiting, arrival = self.queue(state.x, state.arrival, state.step)
+        soc, _ = self.next_soc(state.soc, state.x, u, charging)
+        dt = self.config.dt
+        changes = {"soc": soc, "time_charging": state.time_charging + np.where(charging, dt, 0.0),
+                   "time_waiting": state.time_waiting + np.where(waiting, dt, 0.0), "arrival": arrival}
+        return changes, self.depleted(soc, x_new)
 
-    def metrics(self, soc, time_charging, depleted) -> dict:
+    def metrics(self, soc, time_charging, depleted, time_waiting=None) -> dict:
         """``soc`` (the lowest robot's), ``depleted`` (any robot), ``time_charging`` (s, robot 0 or the
-        team's total) per env; a team also ``soc_robot_i``, ``time_charging_robot_i``."""
+        team's total) per env; a team also ``time_waiting`` (the team's total, s in the queue),
+        ``soc_robot_i``, ``depleted_robot_i``, ``time_charging_robot_i``, ``time_waiting_robot_i``."""
         out = {"soc": soc.min(1), "depleted": depleted.any(1), "time_charging": time_charging.sum(1)}
         if self.config.ROBOT_INFO:
             from .robots import robot_names
 
+            out["time_waiting"] = time_waiting.sum(1)
             for i, name in enumerate(robot_names(self.n)):
                 out[f"soc_{name}"] = soc[:, i]
+                out[f"depleted_{name}"] = depleted[:, i]
                 out[f"time_charging_{name}"] = time_charging[:, i]
+                out[f"time_waiting_{name}"] = time_waiting[:, i]
         return out
 
     # -- observations -------------------------------------------------------------------------------

@@ -50,6 +50,8 @@ class CoverageState(BatchState):
     streams: np.ndarray | None = None  #: each env's noise stream for the truth (``field.noise``), with a ``field``
     soc: np.ndarray | None = None  #: every robot's state of charge ``(B, N)`` float64, with a battery
     time_charging: np.ndarray | None = None  #: every robot's seconds at a station so far ``(B, N)``, with a battery
+    time_waiting: np.ndarray | None = None  #: every robot's seconds queued at a station so far ``(B, N)``, with a battery
+    arrival: np.ndarray | None = None  #: the step each robot's stay at a station began ``(B, N)`` (-1: away), with a battery
 
 
 class CoverageModel(OnDevice):
@@ -215,8 +217,8 @@ class CoverageModel(OnDevice):
         deficit = deficit if self.device is None else deficit.double()
         if S is not None:
             q[...] = self.field.filter.clarity(S)
-        soc, charging = self.battery.reset(B) if self.battery is not None else (None, None)
-        return CoverageState(x, q, q_target, steps, deficit, collisions, Q, m, mu, t0, scale, S, streams, soc, charging)
+        battery = self.battery.reset(B) if self.battery is not None else (None,) * 4
+        return CoverageState(x, q, q_target, steps, deficit, collisions, Q, m, mu, t0, scale, S, streams, *battery)
 
     def decay(self, state: CoverageState):
         """The decay ``Q`` of every cell: ``state.Q`` (drawn maps), the config's map (broadcast to the batch)
@@ -285,7 +287,7 @@ class CoverageModel(OnDevice):
             depleted = empty.any(1)
             terminated = terminated | depleted
             reward = reward - cfg.depletion_penalty * depleted
-            metrics.update(self.battery.metrics(battery["soc"], battery["time_charging"], empty))
+            metrics.update(self.battery.metrics(battery["soc"], battery["time_charging"], empty, battery["time_waiting"]))
         truncated = step >= cfg.n_steps
         new = dataclasses.replace(state, x=x, q=q, step=step, deficit=deficit, collisions=collisions, **changes)
         return new, reward, terminated, truncated, metrics
@@ -304,7 +306,8 @@ class CoverageModel(OnDevice):
         if state.m is not None:
             out["rmse"] = rmse(state.m, state.mu)
         if self.battery is not None:
-            out.update(self.battery.metrics(state.soc, state.time_charging, self.battery.depleted(state.soc, state.x)))
+            out.update(self.battery.metrics(state.soc, state.time_charging, self.battery.depleted(state.soc, state.x),
+                                            state.time_waiting))
         return out
 
     def team_map(self, q):
