@@ -24,8 +24,8 @@ def test_one_robot_is_the_single_env_step_for_step(start):
     for t in range(400):
         for k in ob:
             assert np.array_equal(oa[k], ob[k]), k
-        for k in ib:
-            assert np.array_equal(ia[k], ib[k]), k
+        for k in ib:  # the team's lowest charge is "soc_min" (the observation is named "soc")
+            assert np.array_equal(ia["soc_min" if k == "soc" else k], ib[k]), k
         if ended:
             break
         act = rng.uniform(-1, 1, 2) if t % 50 < 30 else -np.sign(oa["state"][:2]) * (t % 3 != 0)  # visit the station
@@ -101,7 +101,8 @@ def test_pettingzoo_parallel_api(obs_type):
     from pettingzoo.test import parallel_api_test
 
     env = parallel_env(ID, obs_type=obs_type, **SMALL)
-    parallel_api_test(env, num_cycles=60)
+    with pytest.warns(UserWarning, match="not config keys"):  # the API test resets with options={"options": 1}
+        parallel_api_test(env, num_cycles=60)
     obs, infos = env.reset(seed=0)
     assert obs["robot_0"]["soc"].shape == (1,) and "soc_robot_1" in infos["robot_0"]
 

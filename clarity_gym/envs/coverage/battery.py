@@ -236,10 +236,12 @@ class Battery:
         return changes, self.depleted(soc, x_new)
 
     def metrics(self, soc, time_charging, depleted, time_waiting=None) -> dict:
-        """``soc`` (the lowest robot's), ``depleted`` (any robot), ``time_charging`` (s, robot 0 or the
-        team's total) per env; a team also ``time_waiting`` (the team's total, s in the queue),
+        """``soc`` (one robot's; a team: ``soc_min``, the lowest robot's, so that no info key is also the name
+        of the ``soc`` observation of another shape), ``depleted`` (any robot), ``time_charging`` (s, robot 0
+        or the team's total) per env; a team also ``time_waiting`` (the team's total, s in the queue),
         ``soc_robot_i``, ``depleted_robot_i``, ``time_charging_robot_i``, ``time_waiting_robot_i``."""
-        out = {"soc": soc.min(1), "depleted": depleted.any(1), "time_charging": time_charging.sum(1)}
+        low = "soc_min" if self.config.ROBOT_INFO else "soc"
+        out = {low: soc.min(1), "depleted": depleted.any(1), "time_charging": time_charging.sum(1)}
         if self.config.ROBOT_INFO:
             from .robots import robot_names
 

@@ -50,7 +50,7 @@ class ClarityPersistentTeamEnv(ClarityCoverageTeamEnv):
     battery's entries: ``soc (N,)`` and ``station (2 N,)`` (every robot's offset to its nearest station)
     in the joint observation, ``soc (1,)`` and ``station (2,)`` in a robot's own. The reward loses
     ``depletion_penalty`` when a robot depletes; the episode then terminates (any robot). ``info`` adds
-    ``soc`` (the lowest), ``depleted``, ``time_charging`` and ``time_waiting`` (team totals, s) and per
+    ``soc_min`` (the lowest robot's), ``depleted``, ``time_charging`` and ``time_waiting`` (team totals, s) and per
     robot ``soc_robot_i``, ``depleted_robot_i``, ``time_charging_robot_i``, ``time_waiting_robot_i``.
     With one robot the env is ``ClarityPersistent-v0`` step for step (same config keys).
     """
