@@ -28,6 +28,8 @@ __all__ = [
     "unbatch_obs",
     "residual_action",
     "split_nominal",
+    "act_nominal",
+    "nominal_state",
 ]
 
 
@@ -185,3 +187,23 @@ def split_nominal(arg: str | None, kwargs: dict, env, default: str | None = None
     elif nominal is None and default is not None:
         nominal = make_policy(default, env)
     return arg.rstrip(" ,;"), nominal
+
+
+def nominal_state(nom) -> dict:
+    """A filtered nominal policy's recurrent state as entries of its filter's state: ``nominal.<key>`` for a
+    dict state, ``nominal`` for an array, none for ``None``."""
+    if isinstance(nom, dict):
+        return {f"nominal.{k}": v for k, v in nom.items()}
+    return {} if nom is None else {"nominal": nom}
+
+
+def act_nominal(nominal, observation, state: dict, deterministic: bool = True):
+    """``(actions, entries)``: the nominal's actions on a batch and its new state as the filter's entries
+    (:func:`nominal_state`), its state read back from the filter's ``state``; an SB3 model acts by
+    ``predict``."""
+    if isinstance(nominal, Policy):
+        nom = {k[len("nominal."):]: v for k, v in state.items() if k.startswith("nominal.")} or state.get("nominal")
+        actions, nom = nominal.act(observation, nom, deterministic)
+    else:
+        actions, nom = nominal.predict(observation, deterministic=deterministic)
+    return actions, nominal_state(nom)

@@ -14,7 +14,7 @@ import numpy as np
 
 from clarity_gym.envs.coverage.energy import EnergyFilter
 
-from .base import Policy, split_nominal, wrong_env
+from .base import Policy, act_nominal, nominal_state, split_nominal, wrong_env
 from .options import option_number, parse_options
 
 __all__ = ["EnergyReturnPolicy", "make_energy_return"]
@@ -61,13 +61,8 @@ class EnergyReturnPolicy(Policy):
             self.nominal.reset()
 
     def initial_state(self, batch_size: int):
-        st = {"returning": np.zeros((batch_size, self.filter.N), bool)}
         nom = self.nominal.initial_state(batch_size) if isinstance(self.nominal, Policy) else None
-        if isinstance(nom, dict):
-            st.update({f"nominal.{k}": v for k, v in nom.items()})
-        elif nom is not None:
-            st["nominal"] = nom
-        return st
+        return {"returning": np.zeros((batch_size, self.filter.N), bool), **nominal_state(nom)}
 
     def positions(self, observation) -> np.ndarray:
         """The robots' states ``(B, N, n)`` from a batched observation."""
@@ -80,24 +75,14 @@ class EnergyReturnPolicy(Policy):
 
     def act(self, observation, state, deterministic: bool = True):
         B = len(np.asarray(observation["soc"]))
-        if isinstance(self.nominal, Policy):
-            nom = {k[len("nominal."):]: v for k, v in state.items() if k.startswith("nominal.")}
-            nom = nom or state.get("nominal")
-            a_nom, nom = self.nominal.act(observation, nom, deterministic)
-        else:  # an SB3 model
-            a_nom, nom = self.nominal.predict(observation, deterministic=deterministic)
+        a_nom, nom = act_nominal(self.nominal, observation, state, deterministic)
         x = self.positions(observation)
         soc = np.asarray(observation["soc"], np.float64).reshape(B, self.filter.N)
         a_nom = np.asarray(a_nom, np.float64).reshape(B, self.filter.N, self.model.control_dim)
         action, returning, hit = self.filter.filter(x, soc, a_nom, state["returning"])
         self.episode_counts["interventions"] += int(hit.sum())
         self.last_info = {"intervened": hit.any(1), "returning": returning.any(1)}
-        out = {"returning": returning}
-        if isinstance(nom, dict):
-            out.update({f"nominal.{k}": v for k, v in nom.items()})
-        elif nom is not None:
-            out["nominal"] = nom
-        return action.reshape(B, *self.action_space.shape), out
+        return action.reshape(B, *self.action_space.shape), {"returning": returning, **nom}
 
 
 def make_energy_return(env, arg=None, **kwargs) -> EnergyReturnPolicy:

@@ -16,7 +16,7 @@ import numpy as np
 from clarity_gym.clarity import optimal_dwell_time
 
 from ._coverage import CoverageSetup, require_coverage_dict
-from .base import Policy, split_nominal, wrong_env
+from .base import Policy, act_nominal, nominal_state, split_nominal, wrong_env
 from .options import option_number, parse_options
 
 __all__ = ["PeriodicReturnPolicy", "DwellAndMovePolicy", "make_periodic_return", "make_dwell_and_move"]
@@ -73,21 +73,14 @@ class PeriodicReturnPolicy(Policy):
             self.nominal.reset()
 
     def initial_state(self, batch_size: int):
-        st = {"clock": np.zeros(batch_size), "returning": np.zeros(batch_size, bool)}
         nom = self.nominal.initial_state(batch_size) if isinstance(self.nominal, Policy) else None
-        if isinstance(nom, dict):
-            st.update({f"nominal.{k}": v for k, v in nom.items()})
-        return st
+        return {"clock": np.zeros(batch_size), "returning": np.zeros(batch_size, bool), **nominal_state(nom)}
 
     def act(self, observation, state, deterministic: bool = True):
         x = np.asarray(observation["state"], np.float64)
         B = len(x)
         soc = np.asarray(observation["soc"], np.float64).reshape(B)
-        nom = {k[len("nominal."):]: v for k, v in state.items() if k.startswith("nominal.")} or None
-        if isinstance(self.nominal, Policy):
-            a_nom, nom = self.nominal.act(observation, nom, deterministic)
-        else:
-            a_nom, nom = self.nominal.predict(observation, deterministic=deterministic)
+        a_nom, nom = act_nominal(self.nominal, observation, state, deterministic)
         clock, back = state["clock"].copy(), state["returning"].copy()
         start = ~back & (clock >= self.period - 1e-9)
         self.episode_counts["returns"] += int(start.sum())
@@ -99,10 +92,7 @@ class PeriodicReturnPolicy(Policy):
         home = self.filter.fallback(x[:, None]).reshape(B, -1)
         action = np.where(back[:, None], home, a_nom)
         clock = np.where(back, clock, clock + self.model.config.dt)
-        out = {"clock": clock, "returning": back}
-        if isinstance(nom, dict):
-            out.update({f"nominal.{k}": v for k, v in nom.items()})
-        return action.reshape(B, *self.action_space.shape), out
+        return action.reshape(B, *self.action_space.shape), {"clock": clock, "returning": back, **nom}
 
 
 class DwellAndMovePolicy(Policy):
