@@ -14,7 +14,6 @@ import copy
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -23,6 +22,7 @@ import numpy as np
 
 from ._signals import sigterm_as_ctrl_c as _sigterm_as_ctrl_c
 from .algos import ALGOS, algo_class, check_algo
+from .toml_spec import read_toml
 
 __all__ = ["ALGOS", "TrainResult", "export_for_acting", "load_hyperparams", "make_train_env", "train", "whole_units",
            "HYPERPARAMS_PATH"]
@@ -37,13 +37,7 @@ def load_hyperparams(env_id: str, algo: str, path: Path | str | None = None) -> 
     ``[algo.default]``. An unknown ``algo`` raises ``ValueError``."""
     check_algo(algo)
     path = Path(path) if path is not None else HYPERPARAMS_PATH
-    try:
-        with path.open("rb") as f:
-            table = tomllib.load(f).get(algo, {})
-    except OSError as e:
-        raise ValueError(f"hyper-parameter file {str(path)!r}: {e.strerror or e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"hyper-parameter file {str(path)!r} is not valid TOML: {e}") from None
+    table = read_toml(path, "hyper-parameter file").get(algo, {})
     hp = copy.deepcopy(table.get("default", {}))
     specific = copy.deepcopy(table.get(env_id, {}))
     if "policy_kwargs" in specific and "policy_kwargs" in hp:
