@@ -24,6 +24,8 @@ __all__ = [
     "update_clarity_map",
     "fuse_clarity_map",
     "sensor_windows",
+    "window_axes",
+    "AxisPoints",
     "clarity_deficit",
     "mean_deficit",
     "mean_error",
@@ -181,7 +183,7 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
         centers = grid._centers if xp is np else grid._centers_on(q.device)
         pts = centers[None, i0 : i0 + wx, j0 : j0 + wy]
     else:
-        rows, cols, pts = _window_axes(grid, r, pos)
+        rows, cols, pts = window_axes(grid, r, pos)
         win = (arange_like(B, rows)[:, None, None], rows[:, :, None], cols[:, None, :])
     gamma = sensor.information_rate(x[:, None, None, :], pts)  # (B, wx, wy)
     step = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt)
@@ -208,8 +210,8 @@ class AxisPoints:
         raise IndexError(f"window points are read as p[..., 0] and p[..., 1], got p[{key!r}]")
 
 
-def _window_axes(grid: Grid, reach: float, pos):
-    """:func:`sensor_windows` with the centres as :class:`AxisPoints`."""
+def window_axes(grid: Grid, reach: float, pos):
+    """:func:`sensor_windows` with the centres as :class:`AxisPoints` (no ``(K, wx, wy, 2)`` array built)."""
     xp = namespace(pos)
     wx, wy = grid.window(reach)
     (x_lo, _), (y_lo, _) = grid.bounds
@@ -228,7 +230,7 @@ def sensor_windows(grid: Grid, reach: float, pos):
     ``(K, wx)`` and columns ``(K, wy)`` of the cells whose centres may lie within ``reach``
     (``grid.window(reach)`` cells, kept inside the grid), and those centres ``(K, wx, wy, 2)`` (float64,
     from the grid's axes). numpy arrays or torch tensors."""
-    rows, cols, axes = _window_axes(grid, reach, pos)
+    rows, cols, axes = window_axes(grid, reach, pos)
     K, wx, wy = rows.shape[0], rows.shape[1], cols.shape[1]
     if isinstance(rows, np.ndarray):
         planes = np.empty((2, K, wx, wy))
@@ -273,7 +275,7 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
             empty = torch.zeros(0, dtype=torch.int64, device=q.device)
             seen.append((empty, empty, empty.double()))
             continue
-        r, c, pts = _window_axes(grid, sensor.reach, x[:, :2])
+        r, c, pts = window_axes(grid, sensor.reach, x[:, :2])
         K, wx, wy = len(x), r.shape[1], c.shape[1]
         g = sensor.information_rate(x[:, None, None, :], pts).expand(K, wx, wy).reshape(-1)
         flat = ((rows[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).reshape(-1)
@@ -411,16 +413,7 @@ def _crowded(wins):
     return out
 
 
-_SCRATCH = threading.local()  # per thread, kept: float64 buffers (zeros for _summed_rates; window points)
-
-
-def _scratch(name, size):
-    """A kept float64 buffer of at least ``size`` (per thread and name), its first ``size`` entries."""
-    buf = getattr(_SCRATCH, name, None)
-    if buf is None or len(buf) < size:
-        buf = np.empty(size)
-        setattr(_SCRATCH, name, buf)
-    return buf[:size]
+_SCRATCH = threading.local()  # per thread, kept: the zeroed float64 buffer of _summed_rates
 
 
 def _summed_rates(parts, size):

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..._backend import OnDevice
 from ...clarity import clarity_decay
-from ...grid import fuse_clarity_map, sensor_windows, update_clarity_map
+from ...grid import fuse_clarity_map, update_clarity_map, window_axes
 
 __all__ = ["Robots", "Sensed", "Sensing", "robot_names"]
 
@@ -267,7 +267,7 @@ class Sensing:
         windows = []
         for xk, sensor, rows in sensing:
             if len(xk):
-                r, c, _ = sensor_windows(self.grid, sensor.reach, xk[:, :2])
+                r, c, _ = window_axes(self.grid, sensor.reach, xk[:, :2])
                 windows.append(((rows[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).ravel())
         flat = np.unique(np.concatenate(windows))
         gamma = np.zeros(len(flat))
