@@ -16,6 +16,7 @@ EPILOG = "'clarity-gym COMMAND --help' describes a command and its options; the 
 
 #: Subcommand modules, in ``--help`` order.
 COMMANDS = [
+    "clarity_gym.commands.dataset",
     "clarity_gym.commands.demo",
     "clarity_gym.commands.evaluate",
     "clarity_gym.commands.perceive",
