@@ -87,7 +87,7 @@ def run(args) -> int:
     if result is None or not result.episodes:
         print(f"{stop_message(stopped)} before any episode finished: no dataset written", file=sys.stderr)
         return EXIT_STATUS[stopped]
-    per = "  ".join(f"{label}: {len(r)} episodes, mean return {sum(r) / len(r):.4f}"
+    per = "  ".join(f"{label}: {len(r)} episode{'s' * (len(r) != 1)}, mean return {sum(r) / len(r):.4f}"
                     for label, r in result.returns.items() if r)
     print(f"env {args.env}  seeds {args.seed}..{args.seed + args.episodes - 1}  overrides {env_kwargs or '{}'}")
     print(per)
