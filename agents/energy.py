@@ -1,5 +1,6 @@
 """``energy-return:nominal=SPEC``: any policy behind the energy filter of persistent monitoring
-(``ClarityPersistent-v0``; :class:`clarity_gym.envs.coverage.energy.EnergyFilter`, docs/persistent.md).
+(``ClarityPersistent-v0``, and ``ClarityPersistentTeam-v0`` with the queue reserve and pad rule;
+:class:`clarity_gym.envs.coverage.energy.EnergyFilter`, docs/persistent.md).
 
 Each step the nominal policy acts on the observation; the filter keeps its action while the return
 inequality ``s' >= sigma(x')`` holds at the next step, else flies to the nearest station at full speed
@@ -85,11 +86,19 @@ class EnergyReturnPolicy(Policy):
         return action.reshape(B, *self.action_space.shape), {"returning": returning, **nom}
 
 
+def default_nominal(env) -> str:
+    """The default nominal spec: ``team-ergodic-clarity`` on a team env (``ClarityPersistentTeam-v0``), else
+    ``ergodic-clarity``."""
+    config = getattr(getattr(env, "unwrapped", env), "config", None)
+    return "team-ergodic-clarity" if getattr(config, "n_robots", 1) > 1 else "ergodic-clarity"
+
+
 def make_energy_return(env, arg=None, **kwargs) -> EnergyReturnPolicy:
     """Registry factory: ``"energy-return:nominal=ergodic-clarity"``, ``"energy-return:margin=0.05,full=0.9,
     nominal=greedy"`` (everything after ``nominal=`` is the nominal's spec; default nominal
-    ``ergodic-clarity``); in Python ``nominal=`` may also be a policy object."""
-    arg, nominal = split_nominal(arg, kwargs, env, default="ergodic-clarity")
+    ``ergodic-clarity``, ``team-ergodic-clarity`` on a team env); in Python ``nominal=`` may also be a policy
+    object. On a team the filter adds the queue reserve and the pad rule (first come at the station)."""
+    arg, nominal = split_nominal(arg, kwargs, env, default=default_nominal(env))
     opts = {**parse_options(arg, _OPTIONS, "energy-return"), **kwargs}
     if opts["margin"] is not None:
         option_number("energy-return", "margin", opts["margin"], low=0, high=1, high_open=True)
