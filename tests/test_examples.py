@@ -70,3 +70,14 @@ def test_torchrl_env(tmp_path, monkeypatch):
     assert rollout["next", "reward"].isfinite().all()
     assert tuple(batched.batch_size) == (2, 50)
     assert tuple(vector.batch_size) == (2, 50) and vector["next", "reward_deficit_decrease"].shape == (2, 50)
+
+
+def test_rllib_team(tmp_path, monkeypatch):
+    pytest.importorskip("ray.rllib")  # the rllib extra (its own environment: RLlib pins an older Gymnasium)
+    monkeypatch.chdir(tmp_path)
+    out = _load("rllib_team").main(["--iterations", "1", "--steps", "80", "--horizon", "2"])
+    team, single = out["team"], out["single"]
+    assert team["modules"] == ["shared"]  # one policy for every robot
+    assert team["env_steps"] == 80 and single["env_steps"] == 80
+    for run in (team, single):  # 20-step episodes: each iteration ends some, so its mean return is a number
+        assert all(math.isfinite(v) for v in run["losses"] + run["returns"])
