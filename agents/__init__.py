@@ -17,6 +17,7 @@ register_policy("fly-and-stay", "agents.heuristics:make_fly_and_stay")  # heuris
 register_policy("energy-return", "agents.energy:make_energy_return")  # "energy-return:nominal=ergodic-clarity"
 register_policy("periodic-return", "agents.persistent:make_periodic_return")  # "periodic-return:period=60,nominal=greedy"
 register_policy("dwell-and-move", "agents.persistent:make_dwell_and_move")  # Fig. 1's T* per cell, behind energy-return
+register_policy("station-scheduler", "agents.persistent:make_station_scheduler")  # a team: least slack charges next
 # Robot teams (ClarityCoverageTeam-v0, ...; agents/team.py): multi-agent ergodic, greedy with assignment, Lloyd.
 register_policy("team-ergodic-uniform", "agents.team:make_team_ergodic_uniform")
 register_policy("team-ergodic-clarity", "agents.team:make_team_ergodic_clarity")

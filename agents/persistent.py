@@ -2,6 +2,10 @@
 
 - ``periodic-return:period=S,full=F,nominal=SPEC``: fly the nominal (default ``ergodic-clarity``) for ``S``
   seconds, then fly straight to the nearest station at full speed, charge to ``F``, repeat.
+- ``station-scheduler:margin=M,full=F,nominal=SPEC`` (a team, ``ClarityPersistentTeam-v0``): who charges when.
+  The nominal (default ``team-ergodic-clarity``) behind the team ``energy-return`` filter, plus a schedule
+  that sends the robot with the least slack home early, so that it arrives as the station frees up and no
+  two robots need the station at once (:class:`StationSchedulerPolicy`).
 - ``dwell-and-move:margin=M,full=F``: the paper's Fig. 1 as a rule. Pick the cell of largest clarity
   deficit ``q_T - q``, fly there, hover for ``T* = argmax_T q(T) / (p0 + p1 T)``
   (:func:`clarity_gym.clarity.optimal_dwell_time`) with ``q0`` the cell's clarity, its rate ``gamma`` and
@@ -17,9 +21,11 @@ from clarity_gym.clarity import optimal_dwell_time
 
 from ._coverage import CoverageSetup, require_coverage_dict
 from .base import Policy, act_nominal, nominal_state, split_nominal, wrong_env
+from .energy import EnergyReturnPolicy, default_nominal
 from .options import option_number, parse_options
 
-__all__ = ["PeriodicReturnPolicy", "DwellAndMovePolicy", "make_periodic_return", "make_dwell_and_move"]
+__all__ = ["PeriodicReturnPolicy", "DwellAndMovePolicy", "StationSchedulerPolicy", "make_periodic_return",
+           "make_dwell_and_move", "make_station_scheduler"]
 
 
 def _battery_model(config, where: str):
@@ -161,6 +167,84 @@ class DwellAndMovePolicy(Policy):
         return self.setup.velocity_to_action(v, s), {"goal": goal, "dwell": dwell}
 
 
+class StationSchedulerPolicy(EnergyReturnPolicy):
+    """A station schedule on top of the (team) energy filter: least slack goes home first.
+
+    Per robot flying its nominal: the slack ``tau = (s - sigma(x)) E_cap / P_v`` (seconds of full-speed
+    flight before the filter would send it home), its latest arrival ``A = tau + d / v`` and its stay
+    ``C = (full - sigma(station)) / (charge_rate - p_idle / E_cap) + L dt`` (a charge from the filter's
+    reserve to ``full``, then leaving). The robots already returning fix when the station is free (``F``,
+    in arrival order, each staying ``C`` from its charge on arrival). Ordered by ``A``, every robot's
+    latest arrival that leaves the later ones their turn is ``B_k = min(A_k, B_{k+1} - C_k)``; the first robot
+    is sent home now when ``B_1 - d_1 / v <= dt`` (it must leave now) and ``F <= d_1 / v + dt`` (the station
+    is free when it lands), at most one robot a step. The filter does the rest (flies it home, charges it
+    to ``full``, keeps every robot's return and queue reserve), so the guarantee is the filter's.
+
+    ``episode_counts["scheduled"]`` counts the robots sent home by the schedule since :meth:`reset`.
+    """
+
+    name = "station-scheduler"
+
+    def __init__(self, observation_space, action_space, config=None, *, nominal: Policy, margin=None, full=1.0):
+        super().__init__(observation_space, action_space, config, nominal=nominal, margin=margin, full=full)
+        if len(self.filter.battery.stations) != 1:
+            raise ValueError(f"{self.name} schedules one station: config key 'station' must be one (x1, x2) pair, got "
+                             f"{self.filter.config.station!r}")
+        f, cfg = self.filter, self.filter.config
+        self._P = (cfg.p_idle + cfg.p_move * f.speed**2)  # (N,) kW at full speed
+        self._rate = cfg.charge_rate - cfg.p_idle / cfg.battery_capacity  # net charge per second
+        self._sigma0 = cfg.required_soc(0.0, f.margin + f.wait, f.speed)  # (N,)
+        self._leave_s = max(f.leave_steps, 1) * cfg.dt
+        self.episode_counts = {"interventions": 0, "scheduled": 0}
+
+    def reset(self) -> None:
+        super().reset()
+        self.episode_counts = {"interventions": 0, "scheduled": 0}
+
+    def schedule(self, x, soc, returning) -> np.ndarray:
+        """``returning (B, N)`` with the robot the schedule sends home this step (if any) added."""
+        f, cfg = self.filter, self.filter.config
+        B, N = soc.shape
+        rows = np.arange(B)
+        _, d = f.battery.nearest(x)
+        sigma = f.required(x)
+        back = returning & ~((soc >= f.full) & (soc >= sigma))
+        fly = d / f.speed
+        s_arrive = soc - (sigma - self._sigma0)  # the fallback keeps s - sigma
+        stay_back = np.maximum(f.full - s_arrive, 0.0) / self._rate + self._leave_s
+        stay = np.broadcast_to((f.full - self._sigma0) / self._rate + self._leave_s, (B, N))
+        arrive = np.where(back, fly, np.inf)
+        order = np.argsort(arrive, 1)
+        free = np.zeros(B)
+        for k in range(N):
+            j = order[:, k]
+            a = arrive[rows, j]
+            free = np.where(np.isfinite(a), np.maximum(free, a) + stay_back[rows, j], free)
+        slack = (soc - sigma) * cfg.battery_capacity / self._P
+        latest = np.where(back, np.inf, slack + fly)
+        order = np.argsort(latest, 1)
+        nxt = np.full(B, np.inf)
+        for k in reversed(range(N)):
+            j = order[:, k]
+            a = latest[rows, j]
+            b = np.minimum(a, nxt - stay[rows, j])
+            nxt = np.where(np.isfinite(a), b, nxt)
+        first = order[:, 0]
+        go = (np.isfinite(latest[rows, first]) & (nxt - fly[rows, first] <= cfg.dt)
+              & (free <= fly[rows, first] + cfg.dt) & (soc[rows, first] < f.full))
+        out = back.copy()
+        out[rows[go], first[go]] = True
+        self.episode_counts["scheduled"] += int(go.sum())
+        return out
+
+    def act(self, observation, state, deterministic: bool = True):
+        B = len(np.asarray(observation["soc"]))
+        x = self.positions(observation)
+        soc = np.asarray(observation["soc"], np.float64).reshape(B, self.filter.N)
+        state = {**state, "returning": self.schedule(x, soc, np.asarray(state["returning"], bool))}
+        return super().act(observation, state, deterministic)
+
+
 _PERIODIC = {"period": 60.0, "full": 1.0}
 _DWELL = {"margin": None, "full": 1.0, "tie_tol": 1e-6}
 
@@ -189,3 +273,17 @@ def make_dwell_and_move(env, arg=None, **kwargs):
     policy = make_energy_return(env, nominal=nominal, **opts)
     policy.name = "dwell-and-move"
     return policy
+
+
+_SCHEDULER = {"margin": None, "full": 1.0}
+
+
+def make_station_scheduler(env, arg=None, **kwargs) -> StationSchedulerPolicy:
+    """Registry factory: ``"station-scheduler"``, ``"station-scheduler:margin=0.05,full=0.9,nominal=team-greedy"``
+    (everything after ``nominal=`` is the nominal's spec; default ``team-ergodic-clarity`` on a team)."""
+    arg, nominal = split_nominal(arg, kwargs, env, default=default_nominal(env))
+    opts = {**parse_options(arg, _SCHEDULER, "station-scheduler"), **kwargs}
+    if opts["margin"] is not None:
+        option_number("station-scheduler", "margin", opts["margin"], low=0, high=1, high_open=True)
+    option_number("station-scheduler", "full", opts["full"], low=0, low_open=True, high=1)
+    return StationSchedulerPolicy.from_env(env, nominal=nominal, **opts)
