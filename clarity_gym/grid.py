@@ -300,35 +300,35 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
 
 
 def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
-    """:func:`fuse_clarity_map` on numpy: rates are added only where the windows of robots on one map
-    overlap (:func:`_crowded`), in a kept scratch buffer; every other robot's own rates are the fused ones."""
+    """:func:`fuse_clarity_map` on numpy: where some map is measured by several robots, every entry's seen
+    cells (every window cell, for an entry with a NaN or negative rate) are summed in a kept scratch buffer
+    (:func:`_summed_rates`); else every robot's own rates are the fused ones. A cell seen by one robot sums
+    to its own rate exactly (``0 + g = g``)."""
     cells = grid.shape[0] * grid.shape[1]
     out = _decayed(q, Q, dt)
-    wins = [_window_rates(grid, x, sensor, rows, cells) if len(x) else None for x, sensor, rows in sensing]
-    crowded = _crowded(wins)
     seen, sums = [], []  # per entry: (k, idx, g, total) of its seen cells; (entry, cells, rates, picks) to add
-    for i, w in enumerate(wins):
-        if w is None:
+    live = [np.asarray(rows) for x, _, rows in sensing if len(x)]
+    shared = _repeats(live[0] if len(live) == 1 else np.concatenate(live)) if live else False
+    for x, sensor, rows in sensing:
+        if not len(x):
             seen.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0)))
             continue
-        idx, g = w[0], w[1]
+        idx, g = _window_rates(grid, x, sensor, rows, cells)
         pos = np.flatnonzero(g > 0)
         k = pos // g.shape[1]
         idx_s, g_s = idx.ravel()[pos], g.ravel()[pos]
-        seen.append((k, idx_s, g_s, g_s if g_s.dtype == np.float64 else g_s.astype(np.float64)))
-        c = None if crowded is None else crowded[i]
-        if c is not None and c.any():
-            sel = np.flatnonzero(c[k])  # the seen cells of the crowded robots
+        if g_s.dtype != np.float64:
+            g_s = g_s.astype(np.float64)
+        seen.append((k, idx_s, g_s, g_s))
+        if shared:
             if g.min() >= 0:  # zero rates add nothing: the seen cells' rates are the terms (a NaN fails the test)
-                sums.append((i, idx_s[sel], g_s[sel], sel, None))
+                sums.append((len(seen) - 1, idx_s, g_s, None))
             else:  # a NaN or negative rate adds where its robot does not see: every window cell
-                sums.append((i, idx[c].ravel(), g[c].ravel(), sel, (g[c] > 0).ravel()))
+                sums.append((len(seen) - 1, idx.ravel(), g.ravel(), pos))
     if sums:
-        for (i, _, _, sel, pick), fused in zip(sums, _summed_rates([s[1:3] for s in sums], q.size)):
-            k, idx_s, g_s, total = seen[i]
-            total = total.copy() if total is g_s else total
-            total[sel] = fused if pick is None else fused[pick]
-            seen[i] = (k, idx_s, g_s, total)
+        for (i, _, _, pick), fused in zip(sums, _summed_rates([s[1:3] for s in sums], q.size)):
+            k, idx_s, g_s, _ = seen[i]
+            seen[i] = (k, idx_s, g_s, fused if pick is None else fused[pick])
     if any(len(s[1]) for s in seen):
         at = seen[0][1] if len(seen) == 1 else np.concatenate([s[1] for s in seen])
         rate = seen[0][3] if len(seen) == 1 else np.concatenate([s[3] for s in seen])
@@ -337,6 +337,16 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
     if not return_seen:
         return out
     return out, seen
+
+
+def _repeats(rows) -> bool:
+    """Whether some map index occurs twice in ``rows``."""
+    rows = np.asarray(rows)
+    if len(rows) < 2:
+        return False
+    if np.all(rows[1:] > rows[:-1]):
+        return False
+    return len(np.unique(rows)) < len(rows)
 
 
 def _decayed(q, Q, dt):
@@ -353,8 +363,8 @@ def _decayed(q, Q, dt):
 
 def _window_rates(grid: Grid, x, sensor, rows, cells):
     """For robots ``x (K, n)`` measuring maps ``rows``: the windows of :func:`sensor_windows` as flat cell
-    indices ``(K, wx * wy)`` into the maps, the sensor's rates there ``(K, wx * wy)`` (at the same cell
-    centres), and the windows' corners ``i0, j0 (K,)``, size ``wx, wy`` and ``rows``."""
+    indices ``(K, wx * wy)`` into the maps and the sensor's rates there ``(K, wx * wy)`` (at the same cell
+    centres)."""
     nx, ny = grid.shape
     wx, wy = grid.window(sensor.reach)
     (x_lo, _), (y_lo, _) = grid.bounds
@@ -370,47 +380,7 @@ def _window_rates(grid: Grid, x, sensor, rows, cells):
     rows = np.asarray(rows)
     corner = rows.astype(np.int64) * cells + i0 * ny + j0  # cell (i0, j0) of map rows[k]
     idx = corner[:, None] + (np.arange(wx)[:, None] * ny + np.arange(wy)).ravel()
-    return idx, g, i0, j0, wx, wy, rows
-
-
-def _crowded(wins):
-    """Per entry of ``wins`` (:func:`_window_rates`, or None), the robots ``(K,)`` whose window overlaps
-    another robot's on the same map; None if there are none."""
-    live = [w for w in wins if w is not None]
-    if sum(len(w[2]) for w in live) < 2:
-        return None
-    if len(live) == 1:
-        w = live[0]
-        R, lo = w[6], np.stack([w[2], w[3]])
-        hi = lo + np.array([[w[4]], [w[5]]])
-    else:
-        R = np.concatenate([w[6] for w in live])
-        lo = np.concatenate([np.stack([w[2], w[3]]) for w in live], 1)
-        hi = lo + np.concatenate([np.repeat([[w[4]], [w[5]]], len(w[2]), 1) for w in live], 1)
-    order = None
-    if np.any(R[1:] < R[:-1]):
-        order = np.argsort(R, kind="stable")
-        R, lo, hi = R[order], lo[:, order], hi[:, order]
-    D = int(np.bincount(R).max()) - 1  # the most robots on one map, less one: sorted, pairs lie <= D apart
-    if D == 0:
-        return None
-    n = len(R)
-    a = np.arange(n)[:, None]
-    b = np.minimum(a + np.arange(1, D + 1), n - 1)  # (n, D): the next D robots
-    hit = (R[b] == R[:, None]) & (b > a)
-    hit &= ((lo[:, b] < hi[:, :, None]) & (lo[:, :, None] < hi[:, b])).all(0)  # the windows overlap
-    if not hit.any():
-        return None
-    crowded = hit.any(1)
-    crowded[b[hit]] = True
-    if order is not None:
-        crowded[order] = crowded.copy()
-    out, start = [], 0
-    for w in wins:
-        m = 0 if w is None else len(w[2])
-        out.append(crowded[start : start + m])
-        start += m
-    return out
+    return idx, g
 
 
 _SCRATCH = threading.local()  # per thread, kept: the zeroed float64 buffer of _summed_rates
