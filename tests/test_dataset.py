@@ -94,6 +94,13 @@ def test_team_actions_and_a_cut_episode(minari, capsys):
     assert "sensing_gain_robot_0" in e.infos
 
 
+def test_the_policies_default_to_the_tasks_baselines(minari, capsys):
+    rc, out, err = _run(capsys, "--env", "ClarityLanding-v0", "--episodes", "1", "--steps", "3", "--out", "landing-v0")
+    assert rc == 0, err
+    meta = minari.load_dataset("landing-v0").storage.metadata["clarity_gym"]
+    assert meta["policies"] == ["landing-nominal", "cbf-qp"]
+
+
 def test_a_stop_keeps_the_finished_episodes(minari):
     from agents import make_policy
     from clarity_gym.datasets import record_dataset

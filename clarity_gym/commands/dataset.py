@@ -19,9 +19,10 @@ def add_parser(sub):
         "~/.minari/datasets.",
     )
     p.add_argument("--env", required=True, help="env id, e.g. ClarityCoverageDecay-v0")
-    p.add_argument("--policies", required=True, metavar="SPEC[,SPEC...]",
+    p.add_argument("--policies", default=None, metavar="SPEC[,SPEC...]",
                    help="comma-separated policy specs 'name' or 'name:key=value,...' of agents.POLICIES, "
-                   "e.g. greedy,ergodic-clarity or ppo:PATH; each runs on the same seeds")
+                   "e.g. greedy,ergodic-clarity or ppo:PATH; each runs on the same seeds (default: the task's "
+                   "baselines, as for evaluate)")
     p.add_argument("--episodes", type=int, required=True, metavar="N", help="episodes per policy")
     p.add_argument("--out", required=True, metavar="ID",
                    help="the new dataset's Minari id, 'namespace/name-vN' or 'name-vN', e.g. clarity/decay-greedy-v0")
@@ -45,11 +46,14 @@ def run(args) -> int:
     from clarity_gym.datasets import check_dataset_id, dataset_path, record_dataset, require_minari
 
     from . import check_at_least, check_env_id, fail
+    from .evaluate import default_policies
     from .runs import versions
 
     try:
         require_minari("clarity-gym dataset")
         check_env_id(args.env)
+        if args.policies is None:
+            args.policies = default_policies(args.env)
         try:
             specs = split_policy_specs(args.policies)
         except ValueError:
