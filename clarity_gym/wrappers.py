@@ -21,7 +21,8 @@ from gymnasium.vector import AutoresetMode, VectorWrapper
 
 from .batching import batch_obs
 
-__all__ = ["EnergyReturn", "LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VectorOracleGap", "gap"]
+__all__ = ["EnergyReturn", "LandingShield", "OracleGap", "OracleLookup", "VecLandingShield", "VectorEnergyReturn",
+           "VectorOracleGap", "gap"]
 
 
 def gap(q_final, oracle_value):
@@ -268,6 +269,14 @@ def VecLandingShield(venv, **cbf):
 
     return _VecLandingShield(venv)
 
+
+
+def __getattr__(name):  # VectorEnergyReturn lives with the filter it applies (imported on first use)
+    if name == "VectorEnergyReturn":
+        from .envs.coverage.energy import VectorEnergyReturn
+
+        return VectorEnergyReturn
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class EnergyReturn(gym.Wrapper):

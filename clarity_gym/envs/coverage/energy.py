@@ -49,8 +49,9 @@ raises ``sigma`` by as much), checked at construction.
 from __future__ import annotations
 
 import numpy as np
+from gymnasium.vector import AutoresetMode, VectorWrapper
 
-__all__ = ["EnergyFilter"]
+__all__ = ["EnergyFilter", "VectorEnergyReturn"]
 
 
 class EnergyFilter:
@@ -201,3 +202,82 @@ class EnergyFilter:
         back = back | ~self.keeps(x, soc, a)  # where already returning the check is moot
         out = np.where(back[..., None], self.fallback(x), a)
         return out, back, back | padded
+
+
+def _battery_model(env, where: str):
+    model = getattr(env.unwrapped, "model", None)
+    if getattr(model, "battery", None) is None:
+        raise ValueError(f"{where} needs an env with a battery (ClarityPersistent-v0), got {type(env.unwrapped).__name__}")
+    return model
+
+
+class VectorEnergyReturn(VectorWrapper):
+    """:class:`clarity_gym.wrappers.EnergyReturn` for the native vector env (``gym.make_vec("ClarityPersistent-v0",
+    num_envs=N)``, the team id too): every row's action passes the same :class:`EnergyFilter` (keyword
+    arguments ``margin``, ``full``) on the env's float64 state, each row as the single-env wrapper would
+    filter it, in both autoreset modes.
+
+    ``infos`` adds ``energy_intervened``, ``energy_returning`` and the episode's ``energy_interventions`` per
+    row (with their ``_key`` masks; a row that restarts reports its new episode's zeros, and with
+    ``SAME_STEP`` the ending step's values are in ``infos["final_info"]``).
+    """
+
+    def __init__(self, env, *, margin: float | None = None, full: float = 1.0):
+        super().__init__(env)
+        self._kw = dict(margin=margin, full=full)
+        self.filter = EnergyFilter(_battery_model(env, "VectorEnergyReturn"), **self._kw)
+        self._returning = None
+        self.interventions = np.zeros(self.num_envs)
+        self._pending = np.zeros(self.num_envs, bool)
+
+    def _state(self):
+        """Every row's positions ``(B, N, n)`` and charges ``(B, N)`` (float64, the env's own state)."""
+        chunks = self.env.unwrapped._chunks
+        return np.concatenate([c.x for c in chunks]), np.concatenate([c.soc for c in chunks])
+
+    def _energy_info(self, infos, intervened, rows=None):
+        every = np.ones(self.num_envs, bool) if rows is None else rows
+        return {**infos, "energy_intervened": intervened, "_energy_intervened": every,
+                "energy_returning": self._returning.any(1), "_energy_returning": every.copy(),
+                "energy_interventions": self.interventions.copy(), "_energy_interventions": every.copy()}
+
+    def reset(self, *, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        opts = dict(options or {})
+        mask = opts.pop("reset_mask", None)
+        if opts:  # the task may have changed: the filter follows its model
+            self.filter = EnergyFilter(_battery_model(self.env, "VectorEnergyReturn"), **self._kw)
+        rows = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, bool)
+        if self._returning is None or self._returning.shape[1] != self.filter.N or mask is None:
+            self._returning = np.zeros((self.num_envs, self.filter.N), bool)
+        self._returning[rows] = False
+        self.interventions[rows] = 0.0
+        self._pending[rows] = False
+        return obs, self._energy_info(infos, np.zeros(self.num_envs, bool))
+
+    def step(self, actions):
+        if self._returning is None:
+            raise RuntimeError("call reset() before step()")
+        from ..base import check_action
+
+        a = np.asarray(check_action("actions", actions, self.action_space.shape, batched=True), np.float64)
+        x, soc = self._state()
+        B = self.num_envs
+        safe, back, hit = self.filter.filter(x, soc, a.reshape(B, self.filter.N, self.filter.m), self._returning)
+        obs, rewards, terminated, truncated, infos = self.env.step(safe.reshape(a.shape))
+        done = np.asarray(terminated) | np.asarray(truncated)
+        changed = hit.any(1)
+        self.interventions += changed
+        self._returning = back
+        infos = dict(infos)
+        if self.env.unwrapped.autoreset_mode == AutoresetMode.SAME_STEP:
+            if done.any():
+                infos["final_info"] = self._energy_info(dict(infos["final_info"]), changed & done, done.copy())
+            restart = done
+        else:
+            restart, self._pending = self._pending, done
+        if restart.any():  # rows whose new episode starts with this step's observation
+            self._returning[restart] = False
+            self.interventions[restart] = 0.0
+            changed = changed & ~restart
+        return obs, rewards, terminated, truncated, self._energy_info(infos, changed)
