@@ -3,7 +3,13 @@ that ``minari.load_dataset`` reads back whole (episodes, actions, rewards, infos
 ``recover_environment()`` makes the same env. Skipped where Minari is not installed (the ``dataset`` extra),
 except the check that the command then says how to install it."""
 
+import json
+import os
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -113,6 +119,40 @@ def test_a_stop_keeps_the_finished_episodes(minari):
     assert result.interrupted and result.episodes == 1
     ds = minari.load_dataset("stopped-v0")
     assert ds.total_episodes == 1 and ds.storage.metadata["clarity_gym"]["status"] == "stopped"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_stops_the_command_with_the_finished_episodes_kept(minari, tmp_path, sig):
+    run = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+           "from clarity_gym.cli import main; sys.exit(main(sys.argv[1:]))")
+    argv = ["dataset", "--env", ENV, "--policies", "greedy", "--episodes", "100000", "--steps", "3",
+            "--out", "signal-v0", "--no-progress"]
+    meta = Path(os.environ["MINARI_DATASETS_PATH"]) / "signal-v0" / "data" / "metadata.json"
+    proc = subprocess.Popen([sys.executable, "-c", run, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=Path(__file__).resolve().parents[1])
+    try:
+        deadline = time.monotonic() + 180
+        while True:  # at least one episode written
+            try:
+                if json.loads(meta.read_text()).get("clarity_gym", {}).get("episodes", 0) >= 1:
+                    break
+            except (OSError, ValueError):
+                pass
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no episode written within 180 s"
+            time.sleep(0.1)
+        os.kill(proc.pid, sig)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err = [line for line in stderr.splitlines() if line.strip()]
+    says = "terminated (SIGTERM)" if sig == signal.SIGTERM else "interrupted"
+    assert proc.returncode == 128 + sig and len(err) == 1 and err[0].startswith(says), stderr
+    ds = minari.load_dataset("signal-v0")
+    ours = ds.storage.metadata["clarity_gym"]
+    assert ours["status"] == "stopped" and ds.total_episodes == ours["episodes"] >= 1
+    assert ds.total_steps == 3 * ds.total_episodes and len(list(ds.iterate_episodes())) == ds.total_episodes
 
 
 @pytest.mark.parametrize("argv, message", [
