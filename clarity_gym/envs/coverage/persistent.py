@@ -23,12 +23,12 @@ class PersistentConfig(CoverageConfig, BatteryKeys):
     Defaults: the decaying benchmark's robot and map (``ClarityCoverageDecay-v0``: 32 x 32 cells,
     ``R = 0.05``, ``Q = 0.15``, a random target map and start, 0.5 m/s) over ``horizon = 600`` s, and a
     battery from the paper's Fig. 1 figures: ``p_idle = 0.2`` kW (its ``p1``, the power to stay aloft),
-    ``battery_capacity = 36`` kJ (its ``p0``: 180 s of hover), and Eclares' quadratic motion term
-    ``p_move = 0.8`` kW/(m/s)^2, which doubles the draw at full speed (0.4 kW: 90 s of flight per charge).
-    An energy-unaware run at speed depletes in its first cycle; one charge-and-fly cycle lasts about
-    110 s, so the horizon holds five. One station at the origin, as in Eclares, charging 5 % per second
-    (full from empty in about 23 s at hover) within 5 cm; a depletion costs 1 (at least a whole
-    episode's clarity return); the energy filter's margin is 2 % of the charge.
+    ``battery_capacity = 36`` kJ (its ``p0``: ``E_cap / p_idle = 180`` s of hover), and Eclares' quadratic
+    motion term ``p_move = 0.8`` kW/(m/s)^2, which doubles the draw at full speed (``p_idle + p_move v^2 =
+    0.4`` kW at 0.5 m/s: 90 s of flight per charge). One station at the origin, as in Eclares, charging
+    ``charge_rate = 0.05`` per second within ``charge_radius = 0.05`` m (from empty to full in
+    ``1 / (charge_rate - p_idle / E_cap) = 22.5`` s at hover); ``depletion_penalty = 1``; the energy filter's
+    ``return_margin = 0.02`` of the charge. Measured cycles and depletion times: docs/persistent.md.
     """
 
     grid_shape: tuple[int, int] = (32, 32)
