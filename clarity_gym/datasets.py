@@ -184,7 +184,7 @@ def record_dataset(
     Metadata: Minari's (``algorithm_name``: the labels; ``requirements``: this package's version; each
     episode's ``seed``), each episode's ``policy`` (its label), and under ``"clarity_gym"`` the package
     version, env id and overrides, policies, seeds, ``max_steps``, the number of episodes written, the status
-    (``"running"``, ``"finished"``, ``"stopped"``) and ``metadata``.
+    (``"running"``, ``"finished"``, ``"stopped"``, ``"failed"``: an error ended it) and ``metadata``.
     """
     import gymnasium as gym
     from tqdm.auto import tqdm
@@ -261,6 +261,11 @@ def record_dataset(
                         bar.update(per_run - ep.steps)
         except KeyboardInterrupt:
             result.interrupted = True
+        except BaseException:  # the episodes written stay readable; the status says the run did not finish
+            if dataset is not None:
+                dataset.storage.update_metadata({METADATA_KEY: {**info, "episodes": result.episodes,
+                                                                "status": "failed"}})
+            raise
         finally:
             bar.close()
         if dataset is not None:

@@ -121,6 +121,20 @@ def test_a_stop_keeps_the_finished_episodes(minari):
     assert ds.total_episodes == 1 and ds.storage.metadata["clarity_gym"]["status"] == "stopped"
 
 
+def test_an_error_mid_run_marks_the_dataset_failed(minari):
+    from agents import make_policy
+    from clarity_gym.datasets import record_dataset
+
+    def fail_after_first(label, episode):
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        record_dataset("failed-v0", ENV, {"greedy": make_policy("greedy", gym.make(ENV, **SHORT))}, 3,
+                       env_kwargs=SHORT, max_steps=2, progress=False, on_episode=fail_after_first)
+    ds = minari.load_dataset("failed-v0")
+    assert ds.total_episodes == 1 and ds.storage.metadata["clarity_gym"]["status"] == "failed"
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_stops_the_command_with_the_finished_episodes_kept(minari, tmp_path, sig):
     run = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
