@@ -159,3 +159,43 @@ def test_without_the_queue_reserve_robots_empty_in_the_queue():
         state, *_ = model.step(state, a.reshape(B, N, 2))
         empty += int((state.soc <= 0).sum())
     assert empty > 0
+
+
+# ------------------------------------------------------------------------------ the station scheduler
+def test_station_scheduler_sends_robots_home_one_at_a_time():
+    from agents import make_policy
+
+    env = gym.make("ClarityPersistentTeam-v0", **{**SMALL, "horizon": 40.0})
+    pol = make_policy("station-scheduler:nominal=team-greedy", env)
+    assert pol.filter.queue and type(pol.nominal).__name__.startswith("TeamGreedy")
+    obs, _ = env.reset(seed=0)
+    pol.reset()
+    done, low = False, 1.0
+    while not done:
+        a, _ = pol.predict(obs)
+        obs, _, term, trunc, info = env.step(a)
+        low = min(low, info["soc_min"])
+        done = term or trunc
+    assert trunc and not info["depleted"] and low >= pol.filter.margin - 1e-6
+    assert pol.episode_counts["scheduled"] > 0
+
+
+@pytest.mark.parametrize("spec, kw, match", [
+    ("station-scheduler:margin=-1", {}, "margin"),
+    ("station-scheduler:full=0", {}, "full"),
+    ("station-scheduler", dict(station=[(0.0, 0.0), (1.0, 1.0)]), "'station'"),
+    ("energy-return:full=0.1", {}, "'full'"),
+])
+def test_station_scheduler_bad_options(spec, kw, match):
+    from agents import make_policy
+
+    env = gym.make("ClarityPersistentTeam-v0", **SMALL, **kw)
+    with pytest.raises(ValueError, match=match):
+        make_policy(spec, env)
+
+
+def test_energy_return_on_a_team_defaults_to_team_ergodic():
+    from agents import make_policy
+
+    pol = make_policy("energy-return", gym.make("ClarityPersistentTeam-v0", **SMALL))
+    assert type(pol.nominal).__name__ == "TeamErgodicPolicy" and pol.filter.wait > 0
