@@ -88,6 +88,20 @@ class Grid:
             cache[device] = torch.as_tensor(self._centers.copy(), dtype=torch.float64, device=device)
         return cache[device]
 
+    def _window_constants(self, reach: float):
+        """For windows of ``reach``: the grid's low corner and cell size ``(2,)``, the largest window corner
+        ``(2,)``, ``arange(wx)``, ``arange(wy)`` and the window's flat cell offsets ``(wx * wy,)`` (cached)."""
+        cache = self.__dict__.setdefault("_window_cache", {})
+        if reach not in cache:
+            wx, wy = self.window(reach)
+            ar_x, ar_y = np.arange(wx), np.arange(wy)
+            consts = (self.low, np.array(self.cell_size), np.array(self.shape) - (wx, wy), ar_x, ar_y,
+                      (ar_x[:, None] * self.shape[1] + ar_y).ravel())
+            for a in consts:
+                a.setflags(write=False)
+            cache[reach] = consts
+        return cache[reach]
+
     def centers(self) -> np.ndarray:
         """Cell centres, shape ``(nx, ny, 2)``."""
         return self._centers.copy()
@@ -340,13 +354,8 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
 
 
 def _repeats(rows) -> bool:
-    """Whether some map index occurs twice in ``rows``."""
-    rows = np.asarray(rows)
-    if len(rows) < 2:
-        return False
-    if np.all(rows[1:] > rows[:-1]):
-        return False
-    return len(np.unique(rows)) < len(rows)
+    """Whether some map index occurs twice in ``rows`` (indices >= 0)."""
+    return len(rows) > 1 and int(np.bincount(rows).max()) > 1
 
 
 def _decayed(q, Q, dt):
@@ -365,22 +374,17 @@ def _window_rates(grid: Grid, x, sensor, rows, cells):
     """For robots ``x (K, n)`` measuring maps ``rows``: the windows of :func:`sensor_windows` as flat cell
     indices ``(K, wx * wy)`` into the maps and the sensor's rates there ``(K, wx * wy)`` (at the same cell
     centres)."""
-    nx, ny = grid.shape
-    wx, wy = grid.window(sensor.reach)
-    (x_lo, _), (y_lo, _) = grid.bounds
-    dx, dy = grid.cell_size
-    reach = sensor.reach
-    i0 = np.clip(to_index((x[:, 0] - reach - x_lo) / dx - 0.5), 0, nx - wx)
-    j0 = np.clip(to_index((x[:, 1] - reach - y_lo) / dy - 0.5), 0, ny - wy)
+    lo, size, top, ar_x, ar_y, offsets = grid._window_constants(sensor.reach)
+    ij = to_index((x[:, :2] - sensor.reach - lo) / size - 0.5)  # the windows' corners (i0, j0), as in window_axes
+    np.minimum(np.maximum(ij, 0, out=ij), top, out=ij)  # np.clip is slow on small arrays
+    i0, j0 = ij[:, 0], ij[:, 1]
     ax, ay = grid._axes
-    K = len(x)
-    pts = AxisPoints(ax[i0[:, None] + np.arange(wx)][:, :, None], ay[j0[:, None] + np.arange(wy)][:, None, :])
+    pts = AxisPoints(ax[i0[:, None] + ar_x][:, :, None], ay[j0[:, None] + ar_y][:, None, :])
     g = sensor.information_rate(x[:, None, None, :], pts)
-    g = np.broadcast_to(g, (K, wx, wy)).reshape(K, wx * wy)
-    rows = np.asarray(rows)
-    corner = rows.astype(np.int64) * cells + i0 * ny + j0  # cell (i0, j0) of map rows[k]
-    idx = corner[:, None] + (np.arange(wx)[:, None] * ny + np.arange(wy)).ravel()
-    return idx, g
+    K, W = len(x), len(offsets)
+    g = g.reshape(K, W) if g.shape == (K, len(ar_x), len(ar_y)) else np.broadcast_to(g, (K, len(ar_x), len(ar_y))).reshape(K, W)
+    corner = np.asarray(rows).astype(np.int64) * cells + i0 * grid.shape[1] + j0  # cell (i0, j0) of map rows[k]
+    return corner[:, None] + offsets, g
 
 
 _SCRATCH = threading.local()  # per thread, kept: the zeroed float64 buffer of _summed_rates

@@ -388,7 +388,7 @@ class ModelVectorEnv(_DropsViewer, VectorEnv):
         ``mask`` (``None``: every env) selects the envs that report."""
         b = self._b
         rows = b.ones_bool(self.num_envs) if mask is None else mask
-        return _layout(self.env_cls.batch_info(self.config, metrics, rewards, done), rows, b)
+        return _layout(self.env_cls.batch_info(self.config, metrics, rewards, done), rows, b, every=mask is None)
 
     def __repr__(self) -> str:
         dev = "numpy" if self.device is None else f"torch {self.device}"
@@ -415,24 +415,31 @@ def _scatter(out: dict, part: dict, rows, n: int, b: Backend, reset: bool = Fals
                 out[k][rows] = 0
 
 
-def _layout(info: dict, rows, b: Backend) -> dict:
+def _layout(info: dict, rows, b: Backend, every: bool = False) -> dict:
     """A batched info dict in ``SyncVectorEnv``'s layout for the reporting ``rows``: values zeroed
-    elsewhere, a ``_key`` mask per key; a :class:`Masked` entry reports where its mask also holds."""
+    elsewhere, a ``_key`` mask per key; a :class:`Masked` entry reports where its mask also holds.
+    ``every``: ``rows`` holds for every env (values are copied as they are)."""
     out: dict = {}
     for k, v in info.items():
         if isinstance(v, dict):
-            out[k], out[f"_{k}"] = _layout(v, rows, b), b.copy(rows)
+            out[k], out[f"_{k}"] = _layout(v, rows, b, every), b.copy(rows)
             continue
-        m = rows
+        m, all_rows = rows, every
         if isinstance(v, Masked):
             m = rows & b.asarray(v.mask, "bool")
             if not bool(m.any()):
                 continue  # no env reports it: SyncVectorEnv has no such key
-            v = v.values
-        is_bool = to_numpy(v[:0]).dtype == np.bool_
+            v, all_rows = v.values, False
+        is_bool = _is_bool(v)
         v = b.asarray(v, "bool" if is_bool else "float64")
-        out[k], out[f"_{k}"] = b.where(m, v, False if is_bool else 0.0), b.copy(m)
+        out[k], out[f"_{k}"] = b.copy(v) if all_rows else b.where(m, v, False if is_bool else 0.0), b.copy(m)
     return out
+
+
+def _is_bool(v) -> bool:
+    """Whether ``v`` is a bool array or tensor."""
+    dt = getattr(v, "dtype", None)
+    return dt == np.bool_ if isinstance(dt, np.dtype) else str(dt) == "torch.bool"
 
 
 def _row(obs, i):

@@ -212,7 +212,7 @@ class Sensing:
                 bins.append((bn, None, None))
         out, seen = fuse_clarity_map(maps, maps_Q, sensing, self.grid, dt, return_seen=True)
         cells = self._measured_cells(sensing, seen) if self.want_cells else None
-        gain = self.robots.zeros(B * N, "float64")
+        gain = self.robots.zeros(B * N, "float64") if torch else None
         flat_q, flat_out, flat_t = maps.reshape(-1), out.reshape(-1), q_target.reshape(-1)
         flat_Q = Q.reshape(-1) if is_map else None
         for (k, idx, g, total), (bn, mine, off) in zip(seen, bins):
@@ -234,7 +234,10 @@ class Sensing:
             after = _sub_clip(qt, flat_out[idx])
             share = g / total
             share *= before - after if before.dtype != after.dtype else np.subtract(before, after, out=before)
-            gain += np.bincount(bn[k], weights=share, minlength=B * N)
+            # every robot's bin is one group's: its sum is that group's bincount (which never gives -0.0)
+            part = np.bincount(k if bn is None else bn[k], weights=share, minlength=B * N)
+            gain = part if gain is None else np.add(gain, part, out=gain)
+        gain = self.robots.zeros(B * N, "float64") if gain is None else gain
         gain /= self._cells
         return out.reshape(q.shape), gain.reshape(B, N), cells
 
@@ -244,7 +247,8 @@ class Sensing:
 
     def _global_rows(self, B):
         """Per group, for ``B`` teams sharing one map each: every robot's map (team) and gain bin
-        ``team * N + robot``, robots in team then group order (kept per ``B``, read-only)."""
+        ``team * N + robot`` (None on numpy where that is every robot's row in ``x``: one group), robots in
+        team then group order (kept per ``B``, read-only)."""
         cache = self.__dict__.setdefault("_rows_cache", {})
         if B not in cache:
             if len(cache) >= 8:
@@ -255,7 +259,8 @@ class Sensing:
                 bn = rows * self.n + np.tile(robots, B)
                 rows.setflags(write=False)
                 bn.setflags(write=False)
-                out.append((self._on(rows), self._on(bn)))
+                identity = not self.torch and np.array_equal(bn, np.arange(len(bn)))
+                out.append((self._on(rows), None if identity else self._on(bn)))
             cache[B] = out
         return cache[B]
 
@@ -277,8 +282,9 @@ class Sensing:
 
 
 def _sub_clip(qt, v):
-    """``max(qt - v, 0)``, in ``v``'s buffer where the result has its dtype (``v`` is a temporary)."""
-    if np.result_type(qt, v) != v.dtype:
+    """``max(qt - v, 0)`` of float arrays, in ``v``'s buffer where the result has its dtype (``v`` is a
+    temporary)."""
+    if qt.dtype.itemsize > v.dtype.itemsize:
         return np.maximum(qt - v, 0.0)
     np.subtract(qt, v, out=v)
     return np.maximum(v, 0.0, out=v)
