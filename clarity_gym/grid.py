@@ -255,7 +255,7 @@ def sensor_windows(grid: Grid, reach: float, pos):
     return rows, cols, torch.stack([axes.px.expand(K, wx, wy), axes.py.expand(K, wx, wy)], -1)
 
 
-def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
+def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return_values: bool = False):
     """Advance maps ``q (M, nx, ny)`` by ``dt`` with several robots measuring them (numpy or torch).
 
     ``sensing``: a sequence of ``(x (K, n), sensor, rows (K,))``: robot ``k`` at state ``x[k]`` (held over
@@ -275,9 +275,11 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
     ``return_seen``: also return, per entry of ``sensing``, the cells its robots see as flat arrays
     ``(k, idx, gamma_k, gamma)``: the robot (row of ``x``), the cell's flat index into ``q``, the robot's
     own rate there and the fused rate (a cell seen by several robots appears once per robot).
+    ``return_values`` (with ``return_seen``): also return, per entry, ``(q_k, q_k+)``: the clarity of those
+    cells before and after the step (``q``'s dtype), i.e. ``q`` and the result read at ``idx``.
     """
     if isinstance(q, np.ndarray):
-        return _fuse_numpy(q, Q, sensing, grid, dt, return_seen)
+        return _fuse_numpy(q, Q, sensing, grid, dt, return_seen, return_values)
     import torch
 
     nx, ny = grid.shape
@@ -301,19 +303,24 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
     for flat, g in windows:
         part = g.new_zeros(size).index_add_(0, flat, g)[at]
         rate = part if rate is None else rate.add_(part)
+    q_at = q.reshape(-1)[at]
+    new = q_at
     if rate is not None:
         Q_at = Q.reshape(-1)[at] if getattr(Q, "ndim", 0) == q.ndim else Q
-        out.reshape(-1)[at] = clarity_step(q.reshape(-1)[at], rate, Q_at, dt).to(out.dtype)
+        new = clarity_step(q_at, rate, Q_at, dt).to(out.dtype)
+        out.reshape(-1)[at] = new
     if not return_seen:
         return out
-    result, start = [], 0
+    result, values, start = [], [], 0
     for k, idx, g in seen:
-        result.append((k, idx, g, rate[start : start + len(idx)] if rate is not None else g))
-        start += len(idx)
-    return out, result
+        end = start + len(idx)
+        result.append((k, idx, g, rate[start:end] if rate is not None else g))
+        values.append((q_at[start:end], new[start:end]))
+        start = end
+    return (out, result, values) if return_values else (out, result)
 
 
-def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
+def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return_values: bool = False):
     """:func:`fuse_clarity_map` on numpy: where some map is measured by several robots, every entry's seen
     cells (every window cell, for an entry with a NaN or negative rate) are summed in a kept scratch buffer
     (:func:`_summed_rates`); else every robot's own rates are the fused ones. A cell seen by one robot sums
@@ -329,7 +336,8 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
             continue
         idx, g = _window_rates(grid, x, sensor, rows, cells)
         pos = np.flatnonzero(g > 0)
-        k = pos // g.shape[1]
+        W = g.shape[1]
+        k = pos >> (W.bit_length() - 1) if W & (W - 1) == 0 else pos // W  # the robot of each seen cell
         idx_s, g_s = idx.ravel()[pos], g.ravel()[pos]
         if g_s.dtype != np.float64:
             g_s = g_s.astype(np.float64)
@@ -343,14 +351,23 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False):
         for (i, _, _, pick), fused in zip(sums, _summed_rates([s[1:3] for s in sums], q.size)):
             k, idx_s, g_s, _ = seen[i]
             seen[i] = (k, idx_s, g_s, fused if pick is None else fused[pick])
-    if any(len(s[1]) for s in seen):
-        at = seen[0][1] if len(seen) == 1 else np.concatenate([s[1] for s in seen])
+    at = seen[0][1] if len(seen) == 1 else np.concatenate([s[1] for s in seen] or [np.zeros(0, np.int64)])
+    q_at = new = q.reshape(-1)[at]
+    if len(at):
         rate = seen[0][3] if len(seen) == 1 else np.concatenate([s[3] for s in seen])
         Q_at = Q.reshape(-1)[at] if getattr(Q, "ndim", 0) == q.ndim else Q
-        out.reshape(-1)[at] = clarity_step(q.reshape(-1)[at], rate, Q_at, dt)
+        new = astype_like(clarity_step(q_at, rate, Q_at, dt), q)
+        out.reshape(-1)[at] = new
     if not return_seen:
         return out
-    return out, seen
+    if not return_values:
+        return out, seen
+    values, start = [], 0
+    for s in seen:
+        end = start + len(s[1])
+        values.append((q_at[start:end], new[start:end]))
+        start = end
+    return out, seen, values
 
 
 def _repeats(rows) -> bool:

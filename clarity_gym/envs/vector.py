@@ -399,14 +399,15 @@ def _scatter(out: dict, part: dict, rows, n: int, b: Backend, reset: bool = Fals
     """Write batched metrics ``part`` into rows ``rows`` of ``out`` (arrays of ``n`` made on first use;
     nested dicts recurse; float64 unless bool). ``reset``: ``part`` are the metrics of fresh episodes,
     so entries of ``out`` that ``part`` lacks (per-step terms, e.g. reward terms) are zeroed there."""
+    torch = b.is_torch
     for k, v in part.items():
         if isinstance(v, dict):
             _scatter(out.setdefault(k, {}), v, rows, n, b, reset)
             continue
-        if k not in out:
-            out[k] = b.zeros(n, "bool" if to_numpy(v[:0]).dtype == np.bool_ else "float64")
-        dst = out[k]
-        dst[rows] = v if not b.is_torch else b.asarray(v, str(dst.dtype).removeprefix("torch."))
+        dst = out.get(k)
+        if dst is None:
+            dst = out[k] = b.zeros(n, "bool" if to_numpy(v[:0]).dtype == np.bool_ else "float64")
+        dst[rows] = v if not torch else b.asarray(v, str(dst.dtype).removeprefix("torch."))
     if reset:
         for k in set(out) - set(part):
             if isinstance(out[k], dict):
@@ -431,6 +432,9 @@ def _layout(info: dict, rows, b: Backend, every: bool = False) -> dict:
                 continue  # no env reports it: SyncVectorEnv has no such key
             v, all_rows = v.values, False
         is_bool = _is_bool(v)
+        if all_rows and not b.is_torch:  # a float64 (bool) copy of the values: no mask pass
+            out[k], out[f"_{k}"] = np.array(to_numpy(v), dtype=bool if is_bool else np.float64), m.copy()
+            continue
         v = b.asarray(v, "bool" if is_bool else "float64")
         out[k], out[f"_{k}"] = b.copy(v) if all_rows else b.where(m, v, False if is_bool else 0.0), b.copy(m)
     return out

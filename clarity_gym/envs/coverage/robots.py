@@ -210,28 +210,28 @@ class Sensing:
             for (_, sensor, idx, _), (rows, bn) in zip(self.robots.groups, self._global_rows(B)):
                 sensing.append((x[:, self.robots._at(idx)].reshape(-1, self.robots.state_dim), sensor, rows))
                 bins.append((bn, None, None))
-        out, seen = fuse_clarity_map(maps, maps_Q, sensing, self.grid, dt, return_seen=True)
+        out, seen, values = fuse_clarity_map(maps, maps_Q, sensing, self.grid, dt, return_seen=True, return_values=True)
         cells = self._measured_cells(sensing, seen) if self.want_cells else None
         gain = self.robots.zeros(B * N, "float64") if torch else None
-        flat_q, flat_out, flat_t = maps.reshape(-1), out.reshape(-1), q_target.reshape(-1)
+        flat_t = q_target.reshape(-1)
         flat_Q = Q.reshape(-1) if is_map else None
-        for (k, idx, g, total), (bn, mine, off) in zip(seen, bins):
+        for (k, idx, g, total), (q_k, new_k), (bn, mine, off) in zip(seen, values, bins):
             if mine is None:
                 at = idx  # the same cell of the team's target and decay
             else:
                 keep = _flatnonzero(mine[k])
-                k, idx, g, total = k[keep], idx[keep], g[keep], total[keep]
+                k, idx, g, total, q_k, new_k = k[keep], idx[keep], g[keep], total[keep], q_k[keep], new_k[keep]
                 at = idx - off[k]
             # before - after: the deficit the step removed beyond the decay; the robot's share of the cell's
             # rate of it (total >= g > 0)
             qt = flat_t[at]
-            decayed = clarity_decay(flat_q[idx], Q if flat_Q is None else flat_Q[at], dt)
+            decayed = clarity_decay(q_k, Q if flat_Q is None else flat_Q[at], dt)
             if torch:
-                share = g / total * ((qt - decayed).clamp_(min=0.0) - (qt - flat_out[idx]).clamp_(min=0.0))
+                share = g / total * ((qt - decayed).clamp_(min=0.0) - (qt - new_k).clamp_(min=0.0))
                 gain.index_add_(0, bn[k], share)
                 continue
             before = _sub_clip(qt, decayed)
-            after = _sub_clip(qt, flat_out[idx])
+            after = _sub_clip(qt, new_k)  # new_k: part of the fused step's own temporary
             share = g / total
             share *= before - after if before.dtype != after.dtype else np.subtract(before, after, out=before)
             # every robot's bin is one group's: its sum is that group's bincount (which never gives -0.0)
