@@ -23,6 +23,8 @@ register_policy("team-ergodic-uniform", "agents.team:make_team_ergodic_uniform")
 register_policy("team-ergodic-clarity", "agents.team:make_team_ergodic_clarity")
 register_policy("team-greedy", "agents.team:make_team_greedy")
 register_policy("team-lloyd", "agents.team:make_team_lloyd")
+register_policy("team-rollout", "agents.team_plan:make_team_rollout")  # centralised planner: multi-agent rollout on Lloyd
+register_policy("team-net", "agents.team_net:make_team_net")  # "team-net:PATH": the shared robot net (DAgger on team-rollout)
 register_policy("team-ppo", "agents.team_rl:make_team_ppo")  # "team-ppo:PATH": one policy shared by the robots
 register_policy("team-sac", "agents.team_rl:make_team_sac")
 # RL agents: saved Stable-Baselines3 models ("ppo:PATH", "sac:PATH"; agents/sb3_agent.py).

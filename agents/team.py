@@ -291,6 +291,8 @@ class TeamLloydPolicy(TeamPolicy):
         cap = option_number(self.where, "cap", cap, low=0, low_open=True, high=1)
         self.init_caps(cap)
         self.radius = np.array(config.robot_values("footprint_radius"), dtype=np.float64)
+        grid = self._centres.reshape(*self.grid.shape, 2)
+        self._axes = (grid[:, 0, 0], grid[0, :, 1])  # the cell centres' x (per row) and y (per column)
 
     def initial_state(self, batch_size: int):
         return {"goal": np.full((batch_size, self.n_robots), -1, dtype=np.int64)}
@@ -298,9 +300,14 @@ class TeamLloydPolicy(TeamPolicy):
     def act(self, observation, state, deterministic: bool = True):
         x, q, qt = self.split(observation)
         B, N = x.shape[:2]
-        phi = np.maximum(np.minimum(qt[:, None, :], self.caps(observation)) - q, 0.0)  # (B, N, cells)
-        d2 = ((self._centres[None, None] - x[:, :, None, :2]) ** 2).sum(-1)  # (B, N, cells)
-        mine = d2.argmin(1)[:, None, :] == np.arange(N)[None, :, None]  # the Voronoi cells
+        caps = self.caps(observation)
+        if q.strides[1] == 0 and (caps.shape[1] == 1 or (caps == caps[:, :1]).all()):  # one density for all
+            q, caps = q[:, :1], caps[:, :1]
+        phi = np.maximum(np.minimum(qt[:, None, :], caps) - q, 0.0)  # (B, N or 1, cells)
+        dx = self._axes[0] - x[:, :, None, 0]
+        dy = self._axes[1] - x[:, :, None, 1]
+        d2 = ((dx * dx)[..., None] + (dy * dy)[..., None, :]).reshape(B, N, -1)  # (B, N, cells), C order
+        mine = _argmin_robots(d2)[:, None, :] == np.arange(N)[None, :, None]  # the Voronoi cells
         w = phi * mine
         mass = w.sum(-1, keepdims=True)
         centroid = (w @ self._centres) / np.where(mass > 0, mass, 1.0)
@@ -309,14 +316,24 @@ class TeamLloydPolicy(TeamPolicy):
         target = np.where(mass > 0, centroid, fallback)
         goal = state["goal"].copy()
         held = goal >= 0
-        done = held & (np.take_along_axis(phi, np.maximum(goal, 0)[..., None], 2)[..., 0] <= 0)
+        done = held & (np.take_along_axis(np.broadcast_to(phi, w.shape), np.maximum(goal, 0)[..., None], 2)[..., 0] <= 0)
         goal[done] = -1
         footprint = d2 <= self.radius[None, :, None] ** 2
         arrived = ((target - x[..., :2]) ** 2).sum(-1) <= (0.5 * self.radius[None]) ** 2
-        idle = (goal < 0) & arrived & ~(phi * footprint > 0).any(-1) & (mass[..., 0] > 0)
+        idle = (goal < 0) & arrived & ~(footprint & (phi > 0)).any(-1) & (mass[..., 0] > 0)
         goal[idle] = w[idle].argmax(-1)
         target = np.where((goal >= 0)[..., None], self._centres[np.maximum(goal, 0)], target)
         return self.actions(self.fly_to(target, x), x), {"goal": goal}
+
+
+def _argmin_robots(d2):
+    """``d2.argmin(1)`` of ``(B, N, cells)`` (the first of equal minima), robot by robot over contiguous rows."""
+    best, idx = d2[:, 0].copy(), np.zeros(d2.shape[::2], dtype=np.intp)
+    for n in range(1, d2.shape[1]):
+        closer = d2[:, n] < best
+        idx[closer] = n
+        np.minimum(best, d2[:, n], out=best)
+    return idx
 
 
 def make_team_lloyd(env, arg=None, **kwargs) -> TeamLloydPolicy:

@@ -30,6 +30,7 @@ __all__ = [
     "PolicyFile",
     "TRUST_HINT",
     "check_residual",
+    "check_env_id",
     "check_spec_from_file",
     "load_policy",
     "load_sb3_model",
@@ -180,7 +181,7 @@ def _check_chain(p: Path, trust: bool, is_zip: bool) -> None:
         raise ValueError(f"{chain[0]}: its chain of policy files naming policy files is longer than {MAX_CHAIN}")
 
 
-def _check_env_id(env_id, p: Path):
+def check_env_id(env_id, p: Path):
     """A header's env id: ``None`` or a registered id of this package (nothing else is imported)."""
     if env_id is None:
         return None
@@ -208,7 +209,7 @@ def load_policy(path, algo: str | None = None, *, trust: bool = False, device: s
         from stable_baselines3 import PPO
 
         return PolicyFile(model.policy, "ppo" if isinstance(model, PPO) else "sac", p,
-                          _check_env_id(getattr(model, "clarity_env_id", None), p),
+                          check_env_id(getattr(model, "clarity_env_id", None), p),
                           dict(getattr(model, "clarity_env_kwargs", {}) or {}),
                           pickled=True, residual=check_residual(getattr(model, "clarity_residual", None), str(p)))
     header, tensors = _read_policy_file(p)
@@ -220,7 +221,7 @@ def load_policy(path, algo: str | None = None, *, trust: bool = False, device: s
     cls = _algo_class(header["algo"]).policy_aliases.get(name) if isinstance(name, str) else None
     if cls is None:
         raise ValueError(f"{p}: unknown {header['algo']} policy class {str(name)[:40]!r}")
-    env_id = _check_env_id(header.get("env_id"), p)
+    env_id = check_env_id(header.get("env_id"), p)
     residual = check_residual(header.get("residual"), str(p))
     try:
         obs_space, act_space = space_from_data(header["observation_space"]), space_from_data(header["action_space"])

@@ -1,7 +1,8 @@
 """``clarity-gym train``: train a Stable-Baselines3 agent (PPO or SAC) on an env id with the
 hyper-parameters of ``clarity_gym/hyperparams.toml``; progress bar, CSV/TensorBoard logs, checkpoints, the
 SB3 model and a policy file of weights only (``model.safetensors``) that
-``clarity-gym evaluate --policies ppo:PATH`` loads."""
+``clarity-gym evaluate --policies ppo:PATH`` loads. ``--algo dagger`` trains the shared team network by
+imitation of a centralised expert (``team-net:PATH``; docs/teams.md)."""
 
 from __future__ import annotations
 
@@ -18,10 +19,13 @@ def add_parser(sub):
         description=__doc__.split("\n\n")[0].replace("``", "'"),
     )
     p.add_argument("--env", default="ClarityCoverageDecay-v0", help="env id (default: %(default)s)")
-    p.add_argument("--algo", default="ppo", choices=["ppo", "sac"], help="algorithm (default: %(default)s)")
-    p.add_argument("--steps", type=int, default=1_000_000, metavar="N",
+    p.add_argument("--algo", default="ppo", choices=["ppo", "sac", "dagger"],
+                   help="algorithm (default: %(default)s); dagger: a team env's shared network imitating the "
+                        "expert of its [dagger] table (rounds, expert, ... in hyperparams.toml)")
+    p.add_argument("--steps", type=int, default=None, metavar="N",
                    help="env steps, rounded to the nearest whole number (at least one) of PPO rollouts "
-                        "(n_envs x n_steps) or SAC rounds (n_envs x train_freq) (default: %(default)s)")
+                        "(n_envs x n_steps) or SAC rounds (n_envs x train_freq) (default: 1000000; dagger "
+                        "counts rounds: --set rounds=N)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
     p.add_argument(
         "--out", type=Path, default=None, metavar="DIR", help="output folder (default: runs/<algo>_<env>_s<seed>)"
@@ -55,6 +59,8 @@ def add_parser(sub):
                    help="hyper-parameter search with Ray Tune (ASHA) over keys of the hyper-parameter table, each "
                         "trial scored on validation seeds; the search table and the best model go to --out "
                         "(spec: docs/scale.md; extra: pip install 'clarity-gym[ray]')")
+    p.add_argument("--resume", action="store_true",
+                   help="dagger: continue the run in --out from its last finished round")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -67,6 +73,11 @@ def run(args) -> int:
     from . import check_at_least, check_env_id, check_out_dir, fail
 
     out = args.out or Path("runs") / f"{args.algo}_{args.env}_s{args.seed}"
+    if args.algo == "dagger":
+        return _dagger(args, out)
+    if args.resume:
+        return fail("--resume continues a dagger run; SB3 training continues from its model.zip")
+    args.steps = 1_000_000 if args.steps is None else args.steps
     try:
         check_env_id(args.env)
         check_at_least("--steps", args.steps, 1)
@@ -107,6 +118,57 @@ def run(args) -> int:
         from clarity_gym._signals import EXIT_STATUS, stop_message
 
         print(f"{stop_message(result.stopped_by)}: the saved model is the one at that point", file=sys.stderr)
+        return EXIT_STATUS[result.stopped_by or "SIGINT"]
+    return 0
+
+
+def _dagger(args, out: Path) -> int:
+    """``--algo dagger``: :func:`clarity_gym.imitation.train_dagger` with the expert its settings name."""
+    import gymnasium as gym
+
+    from agents import make_policy
+    from agents.options import parse_assignments
+    from clarity_gym._signals import EXIT_STATUS, stop_message
+    from clarity_gym.imitation import load_dagger_settings, train_dagger
+
+    from . import check_at_least, check_env_id, check_out_dir, fail
+
+    try:
+        for flag, given in (("--steps", args.steps is not None), ("--shield", args.shield is not None),
+                            ("--tune", args.tune is not None), ("--checkpoint-every", args.checkpoint_every != 250_000)):
+            if given:
+                raise ValueError(f"{flag} does not apply to --algo dagger (its rounds are --set rounds=N)")
+        check_env_id(args.env)
+        check_at_least("--seed", args.seed, 0)
+        settings = load_dagger_settings(args.env, args.hyperparams, parse_assignments(args.set))
+        env_kwargs = {**settings.env_kwargs, **parse_assignments(args.env_kwargs)}
+        if (out / "dagger.json").exists() and not args.resume:
+            raise ValueError(f"--out {str(out)!r} holds a dagger run: give --resume to continue it, or another --out")
+        env = gym.make(args.env, **env_kwargs)
+        expert = make_policy(settings.expert, env)
+        base = None if settings.base is None else make_policy(settings.base, env)
+        env.close()
+        check_out_dir(out)
+        if args.save_to is not None:
+            check_out_dir(args.save_to.parent, "--save-to's folder")
+        result = train_dagger(args.env, expert, out, settings, env_kwargs=env_kwargs, base=base, seed=args.seed,
+                              resume=args.resume, progress=not args.no_progress)
+    except (ValueError, TypeError) as e:
+        return fail(e)
+    except OSError as e:
+        return fail(f"--out {str(out)!r}: {e.strerror or e}")
+    for r in result.history:
+        print(f"round {r['round']}: beta {r['beta']:.3g}, {r['samples']} samples, loss {r['loss_last']:.4g}, "
+              f"validation mean deficit {r['val_mean_deficit']:.5f}")
+    if result.model_path is not None:
+        print(f"best round {result.best_round} (validation {result.best_score:.5f}); wrote {result.model_path} "
+              f"(team-net:{result.model_path})")
+        if args.save_to is not None:
+            dst = args.save_to if args.save_to.suffix == ".safetensors" else args.save_to.with_suffix(".safetensors")
+            shutil.copyfile(result.model_path, dst)
+            print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB, for acting)")
+    if result.interrupted:
+        print(f"{stop_message(result.stopped_by)}: the finished rounds are kept in {out}", file=sys.stderr)
         return EXIT_STATUS[result.stopped_by or "SIGINT"]
     return 0
 

@@ -1,0 +1,182 @@
+"""The team learner: the centralised expert (team-rollout), the shared team network (team-net), its files
+and its training by DAgger (clarity-gym train --algo dagger)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import clarity_gym  # noqa: F401
+from agents import make_policy
+from clarity_gym.imitation import DaggerSettings, train_dagger
+from clarity_gym.team_net import TeamFeatures, TeamNet, load_team_net, net_actions, read_header, save_team_net
+
+ENV = "ClarityCoverageTeamDecay-v0"
+
+
+def _obs(n=3, seed=0, **kw):
+    env = gym.make_vec(ENV, num_envs=n, **kw)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(3):
+        obs, *_ = env.step(np.random.default_rng(seed).uniform(-1, 1, (n, env.unwrapped.config.n_robots, 2)))
+    return env, obs
+
+
+# --------------------------------------------------------------------------------------- the expert
+def test_rollout_choice_scores_no_worse_than_lloyd_under_the_model():
+    env, obs = _obs(4, seed=3)
+    pol = make_policy("team-rollout:horizon=4,headings=6", env)
+    st = pol.initial_state(4)
+    chosen, _ = pol.act(obs, st)
+    base, _ = pol.base.act(obs, st)
+    s0 = pol.plan_state(obs)
+    cost = {name: pol._rollout(s0, {k: v.copy() for k, v in st.items()}, np.asarray(a, dtype=np.float64))
+            for name, a in (("chosen", chosen), ("base", base))}
+    assert np.all(cost["chosen"] <= cost["base"] + 1e-9)
+    assert not np.array_equal(chosen, base)  # it does change some moves
+
+
+def test_rollout_is_deterministic_and_checks_its_options():
+    env, obs = _obs(2, seed=1)
+    a1, _ = make_policy("team-rollout:horizon=3", env).act(obs, {"goal": np.full((2, 4), -1)})
+    a2, _ = make_policy("team-rollout:horizon=3", env).act(obs, {"goal": np.full((2, 4), -1)})
+    np.testing.assert_array_equal(a1, a2)
+    for spec, word in (("team-rollout:horizon=0", "horizon"), ("team-rollout:headings=2", "headings"),
+                       ("team-rollout:base=greedy", "base"), ("team-rollout:passes=9", "passes")):
+        with pytest.raises(ValueError, match=word):
+            make_policy(spec, env)
+    with pytest.raises(ValueError, match="team env"):
+        make_policy("team-rollout", gym.make("ClarityCoverageDecay-v0"))
+
+
+# --------------------------------------------------------------------------------------- features, net
+@pytest.mark.parametrize("n_robots", [2, 4, 8])
+def test_net_is_invariant_to_the_order_of_the_robots(n_robots):
+    env, obs = _obs(2, seed=n_robots, n_robots=n_robots)
+    feats = TeamFeatures(env.unwrapped.config)
+    import torch
+
+    torch.manual_seed(0)
+    net = TeamNet(n_position=feats.n_position)
+    a = net_actions(net, feats(obs)).reshape(2, n_robots, 2)
+    perm = np.random.default_rng(0).permutation(n_robots)
+    pobs = dict(obs)
+    pobs["state"] = obs["state"].reshape(2, n_robots, -1)[:, perm].reshape(2, -1)
+    b = net_actions(net, feats(pobs)).reshape(2, n_robots, 2)
+    np.testing.assert_allclose(b, a[:, perm], atol=1e-5)
+
+
+def test_ranged_sharing_masks_robots_out_of_reach():
+    env, obs = _obs(2, seed=4, sharing="range", comm_radius=0.2)
+    cfg = env.unwrapped.config
+    f = TeamFeatures(cfg)(obs)
+    x = obs["state"].reshape(2, 4, -1)[..., :2]
+    d = np.sqrt(((x[:, :, None] - x[:, None]) ** 2).sum(-1))
+    within = ((d <= 0.2).sum(-1) - 1).reshape(-1)  # neighbours of each robot
+    np.testing.assert_array_equal(f["mask"].sum(1), within)
+    np.testing.assert_array_equal(f["glob"][:, 3].sum((1, 2)), within)
+
+
+def test_team_net_file_round_trip_and_refused_headers(tmp_path):
+    env, obs = _obs(2)
+    feats = TeamFeatures(env.unwrapped.config)
+    net = TeamNet(n_position=feats.n_position, width=32, token=8)
+    p = save_team_net(net, tmp_path / "net", env_id=ENV)
+    loaded, header = load_team_net(p)
+    np.testing.assert_array_equal(net_actions(loaded, feats(obs)), net_actions(net, feats(obs)))
+    pol = make_policy(f"team-net:{p}", env)
+    assert pol.act(obs, None)[0].shape == (2, 4, 2)
+
+    from safetensors.torch import load_file, save_file
+
+    tensors = load_file(str(p))
+    good = json.loads(__import__("safetensors").safe_open(str(p), "pt").metadata()["clarity_gym.team_net"])
+
+    def crafted(**change):
+        h = {**good, **change}
+        q = tmp_path / "crafted.safetensors"
+        save_file(tensors, str(q), metadata={"clarity_gym.team_net": json.dumps(h)})
+        return q
+
+    for change, word in (({"sizes": {**good["sizes"], "width": 10**7}}, "width"),
+                         ({"sizes": {**good["sizes"], "residual": 1}}, "base"),
+                         ({"sizes": {**good["sizes"], "residual": 1}, "base": "ppo:evil.zip"}, "zip"),
+                         ({"sizes": {**good["sizes"], "residual": 1}, "base": "team-lloyd,trust=1"}, "trust"),
+                         ({"sizes": {**good["sizes"], "token": 16}}, "weights"),
+                         ({"version": 99}, "version")):
+        with pytest.raises(ValueError, match=word):
+            load_team_net(crafted(**change))
+    with pytest.raises(ValueError, match="registered clarity_gym id"):
+        make_policy(f"team-net:{crafted(env_id='os:system')}", env)
+    with pytest.raises(ValueError, match="not a team-net file"):
+        read_header(save_file(tensors, str(tmp_path / "plain.safetensors")) or tmp_path / "plain.safetensors")
+
+
+# --------------------------------------------------------------------------------------- DAgger
+def _settings(**kw):
+    return DaggerSettings.from_dict({"rounds": 2, "n_envs": 2, "val_seeds": 2, "epochs": 1, "width": 32, "token": 8,
+                                     "expert": "team-lloyd", **kw})
+
+
+def test_dagger_writes_rounds_resumes_and_keeps_the_best(tmp_path):
+    expert = make_policy("team-lloyd", gym.make(ENV))
+    r = train_dagger(ENV, expert, tmp_path, _settings(), progress=False)
+    assert r.rounds_done == 2 and not r.interrupted
+    rec = json.loads((tmp_path / "dagger.json").read_text())
+    assert [x["round"] for x in rec["rounds"]] == [0, 1]
+    assert rec["rounds"][1]["samples"] == 2 * rec["rounds"][0]["samples"] == 2 * 2 * 100 * 4
+    best = min(rec["rounds"], key=lambda x: x["val_mean_deficit"])
+    assert read_header(tmp_path / "model.safetensors")["extra"]["round"] == best["round"]
+    r2 = train_dagger(ENV, expert, tmp_path, _settings(rounds=3), resume=True, progress=False)
+    assert r2.rounds_done == 3 and len(list((tmp_path / "data").glob("round_*.npz"))) == 3
+    with pytest.raises(ValueError, match="resume needs the same"):
+        train_dagger(ENV, expert, tmp_path, _settings(rounds=3, epochs=2), resume=True, progress=False)
+
+
+def test_residual_net_starts_as_its_base(tmp_path):
+    env = gym.make(ENV)
+    lloyd = make_policy("team-lloyd", env)
+    train_dagger(ENV, lloyd, tmp_path, _settings(rounds=1, base="team-lloyd"), base=lloyd, progress=False)
+    venv, obs = _obs(3, seed=7)
+    a, _ = make_policy(f"team-net:{tmp_path / 'model.safetensors'}", venv).act(obs, {"goal": np.full((3, 4), -1)})
+    b, _ = make_policy("team-lloyd", venv).act(obs, {"goal": np.full((3, 4), -1)})
+    np.testing.assert_allclose(a, b, atol=1e-6)  # the expert is its base: nothing to correct
+
+
+def test_dagger_stopped_keeps_the_finished_rounds(tmp_path, monkeypatch):
+    import clarity_gym.imitation as im
+
+    calls = {"n": 0}
+    real = im._fit
+
+    def fit_then_stop(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(im, "_fit", fit_then_stop)
+    r = train_dagger(ENV, make_policy("team-lloyd", gym.make(ENV)), tmp_path, _settings(), progress=False)
+    assert r.interrupted and r.rounds_done == 1 and (tmp_path / "checkpoints" / "round_0.safetensors").is_file()
+    assert not (tmp_path / "checkpoints" / "round_1.safetensors").exists()
+
+
+@pytest.mark.parametrize("args, word", [
+    (["--steps", "5"], "--steps"),
+    (["--set", "rounds=0"], "rounds"),
+    (["--set", "beta0=2"], "beta0"),
+    (["--set", "expert=team-rollout:horizon=0"], "horizon"),
+    (["--env", "ClarityCoverageDecay-v0"], "team env"),
+])
+def test_train_dagger_command_line_errors(tmp_path, args, word):
+    cmd = [sys.executable, "-m", "clarity_gym", "train", "--algo", "dagger", "--env", ENV, "--out", str(tmp_path / "o"), *args]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and word in lines[0]
+    assert not (tmp_path / "o").exists()
