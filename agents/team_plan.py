@@ -24,6 +24,8 @@ import dataclasses
 
 import numpy as np
 
+from clarity_gym.team_net import heading_moves
+
 from .base import Policy, wrong_env
 from .options import option_number, parse_options
 from .team import TeamGreedyPolicy, TeamLloydPolicy
@@ -68,8 +70,7 @@ class TeamRolloutPolicy(Policy):
         self._per_episode_Q = isinstance(config.Q, str)
         if self._per_episode_Q and "decay" not in getattr(observation_space, "spaces", {}):
             raise ValueError(f"{self.where} needs the decay map in the observation: make the env with obs_keys=('decay',)")
-        angles = 2 * np.pi * np.arange(self.headings) / self.headings
-        self._moves = np.concatenate([np.stack([np.cos(angles), np.sin(angles)], 1), np.zeros((1, 2))])  # (K+1, 2)
+        self._moves = heading_moves(self.headings)  # (K + 1, 2): the headings at full speed, hovering
 
     def initial_state(self, batch_size: int):
         return self.base.initial_state(batch_size)

@@ -4,7 +4,8 @@ cloning, then DAgger (Ross, Gordon & Bagnell, AISTATS 2011).
 Round 0 flies the expert on ``n_envs`` training episodes and records every robot's features with the
 expert's action for it. Each later round ``r`` flies the network (the expert's action for a whole team with
 probability ``beta0 * beta_decay^(r - 1)``), labels every visited state with the expert's action, adds them
-to the data, and fits the network to all data so far (mean squared error on the action). After each round the
+to the data, and fits the network to all data so far: mean squared error on the action, or for a choosing
+net (``choices``) cross-entropy on the candidate move nearest the expert's. After each round the
 network flies the validation seeds; the best round's network is ``model.safetensors``.
 
 The expert is a ready policy object of the usual contract on the team ``dict`` observation (the command line
@@ -52,6 +53,7 @@ class DaggerSettings:
     val_seed_start: int = 1000
     expert: str = "team-rollout"  #: the expert's policy spec (resolved by the caller)
     base: str | None = None  #: a residual net's base team policy spec (resolved by the caller), or none
+    choices: int = 0  #: with a base: choose among its move, ``choices - 2`` headings, hovering (0: regress)
     env_kwargs: dict = field(default_factory=dict)  #: env config overrides for training
 
     @classmethod
@@ -74,6 +76,10 @@ class DaggerSettings:
                 raise ValueError(f"{where} key {k!r} must be a number in {'(0' if lo_open else '[0'}, 1], got {v!r}")
         if not isinstance(s.expert, str) or not s.expert.strip():
             raise ValueError(f"{where} key 'expert' must be a policy spec, got {s.expert!r}")
+        if not (isinstance(s.choices, int) and not isinstance(s.choices, bool) and (s.choices == 0 or 3 <= s.choices <= 34)):
+            raise ValueError(f"{where} key 'choices' must be 0 or an integer in [3, 34], got {s.choices!r}")
+        if s.choices and s.base is None:
+            raise ValueError(f"{where} key 'choices' needs a base policy (key 'base')")
         if s.base is not None and (not isinstance(s.base, str) or not s.base.strip()):
             raise ValueError(f"{where} key 'base' must be a policy spec, got {s.base!r}")
         if not isinstance(s.env_kwargs, dict):
@@ -153,7 +159,7 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
     if (base is None) != (settings.base is None):
         raise ValueError("a residual team net needs both its base policy object and the spec settings.base")
     net = TeamNet(n_position=feats.n_position, width=settings.width, token=settings.token,
-                  neighbours=settings.neighbours, residual=int(base is not None))
+                  neighbours=settings.neighbours, residual=int(base is not None), choices=settings.choices)
     if resume and record.is_file():
         old = json.loads(record.read_text())
         same = {k: v for k, v in state["settings"].items() if k != "rounds"}
@@ -253,6 +259,11 @@ def _fit(net, opt, data, settings, rng) -> list[float]:
     keys = [k for k in INPUTS if k in data[0]]
     allx = {k: torch.as_tensor(np.concatenate([d[k] for d in data])) for k in (*keys, "action")}
     n = len(allx["action"])
+    if net.choices:
+        from .team_net import candidate_moves
+
+        cand = candidate_moves(allx["base"].numpy(), net.choices)
+        labels = torch.as_tensor(((cand - allx["action"].numpy()[:, None]) ** 2).sum(-1).argmin(1))
     losses = []
     for _ in range(settings.epochs):
         perm = torch.as_tensor(rng.permutation(n))
@@ -260,7 +271,10 @@ def _fit(net, opt, data, settings, rng) -> list[float]:
         for i in range(0, n, settings.batch_size):
             idx = perm[i:i + settings.batch_size]
             pred = net(*(allx[k][idx] for k in keys))  # a residual net's unclipped base + correction
-            loss = ((pred - allx["action"][idx]) ** 2).sum(1).mean()
+            if net.choices:  # cross-entropy on the candidate nearest the expert's move
+                loss = torch.nn.functional.cross_entropy(pred, labels[idx])
+            else:
+                loss = ((pred - allx["action"][idx]) ** 2).sum(1).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()

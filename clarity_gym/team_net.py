@@ -11,7 +11,9 @@ each block), and one token per neighbour, the ``K`` nearest other robots (within
 grid), a CNN over the local window (adaptively pooled to 8 x 8), the position; one hidden layer; then one
 attention read over the neighbour tokens (a learned empty token for a robot alone); a head to the robot's
 action in ``[-1, 1]`` (tanh). A residual net also reads a base team policy's action for the robot and adds
-``2 tanh(...)`` to it (clipped to ``[-1, 1]``; the last layer starts at zero, so the net starts as its base).
+``2 tanh(...)`` to it (clipped to ``[-1, 1]``); a choosing net instead scores the base's move, ``choices - 2``
+headings at full speed and hovering, and flies the best (the last layer starts at zero, so either starts as
+its base).
 
 **Files** (:func:`save_team_net`, :func:`load_team_net`): ``.safetensors`` weights and a JSON header of plain
 numbers (the network's sizes, the env id and overrides it was trained on): nothing in it names code, and
@@ -28,7 +30,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["TeamFeatures", "TeamNet", "load_team_net", "save_team_net", "MAX_NEIGHBOURS"]
+__all__ = ["TeamFeatures", "TeamNet", "candidate_moves", "heading_moves", "load_team_net", "net_actions", "save_team_net",
+           "MAX_NEIGHBOURS"]
 
 _FORMAT = "clarity_gym.team_net"
 _VERSION = 1
@@ -36,7 +39,7 @@ _VERSION = 1
 MAX_NEIGHBOURS = 64
 #: The network's size keys and their bounds, checked before anything is built.
 _SIZE_KEYS = {"n_position": (2, 4), "width": (8, 1024), "token": (4, 256), "neighbours": (1, MAX_NEIGHBOURS),
-              "local": (2, 32), "residual": (0, 1)}
+              "local": (2, 32), "residual": (0, 1), "choices": (0, 34)}
 
 
 class TeamFeatures:
@@ -146,11 +149,13 @@ def _torch_net():
         arrays as tensors and returns actions ``(M, 2)`` in ``[-1, 1]``."""
 
         def __init__(self, n_position: int = 2, width: int = 128, token: int = 32, neighbours: int = 7, local: int = 8,
-                     residual: int = 0):
+                     residual: int = 0, choices: int = 0):
             super().__init__()
+            if choices and not residual:
+                raise ValueError("a team net that chooses among its base's move and headings needs residual=1")
             self.sizes = {"n_position": n_position, "width": width, "token": token, "neighbours": neighbours, "local": local,
-                          "residual": int(residual)}
-            self.residual = bool(residual)
+                          "residual": int(residual), "choices": int(choices)}
+            self.residual, self.choices = bool(residual), int(choices)
             self.glob = nn.Sequential(
                 nn.Conv2d(4, 16, 3, padding=1), nn.ReLU(), nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
                 nn.AdaptiveAvgPool2d(4), nn.Flatten())
@@ -162,13 +167,14 @@ def _torch_net():
             self.tok = nn.Sequential(nn.Linear(3, token), nn.ReLU(), nn.Linear(token, token))
             self.query = nn.Linear(width, token)
             self.empty = nn.Parameter(torch.zeros(1, 1, token))  # the token a robot without neighbours reads
-            self.head = nn.Sequential(nn.Linear(width + token, width), nn.ReLU(), nn.Linear(width, 2))
-            if self.residual:  # a residual net starts as its base policy
+            self.head = nn.Sequential(nn.Linear(width + token, width), nn.ReLU(), nn.Linear(width, self.choices or 2))
+            if self.residual:  # a residual or choosing net starts as its base policy
                 nn.init.zeros_(self.head[-1].weight)
                 nn.init.zeros_(self.head[-1].bias)
 
         def forward(self, glob, local, position, others, mask, base=None):
-            """Actions in ``[-1, 1]``; a residual net's ``base + 2 tanh(...)`` (clip it to act)."""
+            """Actions in ``[-1, 1]``; a residual net's ``base + 2 tanh(...)`` (clip it to act); a choosing
+            net's logits over :func:`candidate_moves`."""
             inputs = [self.glob(glob), self.loc(local), position] + ([base] if self.residual else [])
             h = self.trunk(torch.cat(inputs, 1))
             t = torch.cat([self.empty.expand(len(h), 1, -1), self.tok(others)], 1)  # (M, 1 + K, token)
@@ -176,8 +182,10 @@ def _torch_net():
             logits = (t @ self.query(h)[:, :, None])[..., 0] / math.sqrt(t.shape[-1])
             w = torch.softmax(logits.masked_fill(~valid, -1e9), 1)
             msg = (w[..., None] * t).sum(1)
-            out = torch.tanh(self.head(torch.cat([h, msg], 1)))
-            return base + 2.0 * out if self.residual else out
+            out = self.head(torch.cat([h, msg], 1))
+            if self.choices:
+                return out
+            return base + 2.0 * torch.tanh(out) if self.residual else torch.tanh(out)
 
     return TeamNet
 
@@ -185,6 +193,20 @@ def _torch_net():
 def TeamNet(**sizes):
     """A :class:`TeamNet` module (torch is imported on first use)."""
     return _torch_net()(**sizes)
+
+
+def heading_moves(n: int) -> np.ndarray:
+    """``(n + 1, 2)``: ``n`` unit moves at angles ``2 pi k / n`` (full speed), then hovering."""
+    angles = 2 * np.pi * np.arange(n) / n
+    return np.concatenate([np.stack([np.cos(angles), np.sin(angles)], 1), np.zeros((1, 2))])
+
+
+def candidate_moves(base, choices: int) -> np.ndarray:
+    """``(M, choices, 2)``: the moves a choosing net picks from: the base policy's, ``choices - 2`` headings
+    at full speed, hovering."""
+    base = np.asarray(base, dtype=np.float32)
+    fixed = heading_moves(choices - 2).astype(np.float32)
+    return np.concatenate([base[:, None], np.broadcast_to(fixed, (len(base), *fixed.shape))], 1)
 
 
 #: The inputs of :class:`TeamNet`, in order (``base``: a residual net's base actions ``(M, 2)``).
@@ -198,7 +220,11 @@ def net_actions(net, features: dict):
 
     with torch.no_grad():
         t = [torch.as_tensor(features[k]) if k in features else None for k in INPUTS]
-        return net(*t).clamp(-1.0, 1.0).numpy()
+        out = net(*t)
+        if net.choices:
+            cand = candidate_moves(features["base"], net.choices)
+            return cand[np.arange(len(cand)), out.argmax(1).numpy()]
+        return out.clamp(-1.0, 1.0).numpy()
 
 
 def save_team_net(net, path, *, env_id: str, env_kwargs: dict | None = None, base: str | None = None,
@@ -259,6 +285,8 @@ def read_header(path) -> dict:
     if not isinstance(env_kwargs, dict):
         raise ValueError(f"{p}: team-net env_kwargs must be a table")
     base = h.get("base")
+    if sizes["choices"] and (not sizes["residual"] or sizes["choices"] < 3):
+        raise ValueError(f"{p}: team-net choices must be 0, or 3 or more with residual=1, got {sizes['choices']!r}")
     if bool(sizes["residual"]) != (base is not None):
         raise ValueError(f"{p}: a residual team net names its base policy and only it does, got base={base!r}")
     if base is not None:

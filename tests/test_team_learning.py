@@ -138,14 +138,35 @@ def test_dagger_writes_rounds_resumes_and_keeps_the_best(tmp_path):
         train_dagger(ENV, expert, tmp_path, _settings(rounds=3, epochs=2), resume=True, progress=False)
 
 
-def test_residual_net_starts_as_its_base(tmp_path):
+@pytest.mark.parametrize("choices", [0, 10])
+def test_residual_and_choosing_nets_start_as_their_base(tmp_path, choices):
     env = gym.make(ENV)
     lloyd = make_policy("team-lloyd", env)
-    train_dagger(ENV, lloyd, tmp_path, _settings(rounds=1, base="team-lloyd"), base=lloyd, progress=False)
+    train_dagger(ENV, lloyd, tmp_path, _settings(rounds=1, base="team-lloyd", choices=choices), base=lloyd, progress=False)
     venv, obs = _obs(3, seed=7)
     a, _ = make_policy(f"team-net:{tmp_path / 'model.safetensors'}", venv).act(obs, {"goal": np.full((3, 4), -1)})
     b, _ = make_policy("team-lloyd", venv).act(obs, {"goal": np.full((3, 4), -1)})
     np.testing.assert_allclose(a, b, atol=1e-6)  # the expert is its base: nothing to correct
+
+
+def test_choosing_net_flies_the_candidate_it_scores_best():
+    import torch
+
+    from clarity_gym.team_net import candidate_moves, heading_moves
+
+    env, obs = _obs(2, seed=2)
+    feats = TeamFeatures(env.unwrapped.config)
+    f = feats(obs)
+    f["base"] = np.full((8, 2), 0.3, np.float32)
+    net = TeamNet(n_position=2, width=32, token=8, residual=1, choices=6)
+    with torch.no_grad():
+        net.head[-1].bias.copy_(torch.tensor([0, 0, 0, 5.0, 0, 0]))  # heading 2 of 4: (-1, 0)
+    np.testing.assert_allclose(net_actions(net, f), np.tile([-1.0, 0.0], (8, 1)), atol=1e-6)
+    cand = candidate_moves(f["base"], 6)
+    assert cand.shape == (8, 6, 2) and np.all(cand[:, 0] == 0.3) and np.all(cand[:, -1] == 0)
+    np.testing.assert_allclose(cand[0, 1:-1], heading_moves(4)[:-1], atol=1e-7)
+    with pytest.raises(ValueError, match="choices"):
+        DaggerSettings.from_dict({"choices": 10})  # needs a base
 
 
 def test_dagger_stopped_keeps_the_finished_rounds(tmp_path, monkeypatch):
