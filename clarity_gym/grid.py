@@ -88,19 +88,26 @@ class Grid:
             cache[device] = torch.as_tensor(self._centers.copy(), dtype=torch.float64, device=device)
         return cache[device]
 
-    def _window_constants(self, reach: float):
+    def _window_constants(self, reach: float, device=None):
         """For windows of ``reach``: the grid's low corner and cell size ``(2,)``, the largest window corner
-        ``(2,)``, ``arange(wx)``, ``arange(wy)`` and the window's flat cell offsets ``(wx * wy,)`` (cached)."""
+        ``(2,)``, ``arange(wx)``, ``arange(wy)``, the window's flat cell offsets ``(wx * wy,)`` and the cell
+        centres' axes; numpy arrays, or (``device``) torch tensors there (cached)."""
         cache = self.__dict__.setdefault("_window_cache", {})
-        if reach not in cache:
+        key = (reach, None if device is None else str(device))
+        if key not in cache:
             wx, wy = self.window(reach)
             ar_x, ar_y = np.arange(wx), np.arange(wy)
             consts = (self.low, np.array(self.cell_size), np.array(self.shape) - (wx, wy), ar_x, ar_y,
-                      (ar_x[:, None] * self.shape[1] + ar_y).ravel())
-            for a in consts:
-                a.setflags(write=False)
-            cache[reach] = consts
-        return cache[reach]
+                      (ar_x[:, None] * self.shape[1] + ar_y).ravel(), *self._axes)
+            if device is None:
+                for a in consts[:-2]:
+                    a.setflags(write=False)
+            else:
+                import torch
+
+                consts = tuple(torch.as_tensor(a, device=device) for a in consts)
+            cache[key] = consts
+        return cache[key]
 
     def centers(self) -> np.ndarray:
         """Cell centres, shape ``(nx, ny, 2)``."""
@@ -282,33 +289,38 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, r
         return _fuse_numpy(q, Q, sensing, grid, dt, return_seen, return_values)
     import torch
 
-    nx, ny = grid.shape
-    size = q.shape[0] * nx * ny
+    cells = grid.shape[0] * grid.shape[1]
+    size = q.shape[0] * cells
     out = astype_like(clarity_decay(q, Q, dt), q).contiguous()
-    seen, windows = [], []  # per entry: (k, idx, g) of the cells its robots see; the windows' (flat, rates)
+    seen, terms, dtype = [], [], None  # per entry: (k, idx, g) of its seen cells; the (cells, rates) it adds
+    live = [rows for x, _, rows in sensing if len(x)]
+    shared = _repeats(live[0] if len(live) == 1 else torch.cat(live)) if live else False
     for x, sensor, rows in sensing:
         if not len(x):
             empty = torch.zeros(0, dtype=torch.int64, device=q.device)
             seen.append((empty, empty, empty.double()))
             continue
-        r, c, pts = window_axes(grid, sensor.reach, x[:, :2])
-        K, wx, wy = len(x), r.shape[1], c.shape[1]
-        g = sensor.information_rate(x[:, None, None, :], pts).expand(K, wx, wy).reshape(-1)
-        flat = ((rows[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).reshape(-1)
+        flat, g = _window_rates(grid, x, sensor, rows, cells)
+        flat, g = flat.reshape(-1), g.reshape(-1)
         pos = (g > 0).nonzero()[:, 0]
-        seen.append((pos // (wx * wy), flat[pos], g[pos]))
-        windows.append((flat, g))
+        idx_s, g_s = flat.index_select(0, pos), g.index_select(0, pos)
+        dtype = g.dtype if dtype is None else dtype  # the sums' (the first entry's)
+        seen.append((_seen_robot(pos, flat.numel() // len(x)), idx_s, g_s))
+        if shared:  # zero rates add nothing; a NaN or negative rate adds where its robot does not see
+            terms.append((idx_s, g_s) if bool(g.min() >= 0) else (flat, g))
     at = torch.cat([s[1] for s in seen])
     rate = None
-    for flat, g in windows:
-        part = g.new_zeros(size).index_add_(0, flat, g)[at]
+    for flat, g in terms:
+        part = g.new_zeros(size).index_add_(0, flat, g).index_select(0, at)
         rate = part if rate is None else rate.add_(part)
-    q_at = q.reshape(-1)[at]
+    if not shared and len(at):  # one robot per map: its own rates are the fused ones
+        rate = torch.cat([s[2] for s in seen]).to(dtype)
+    q_at = q.reshape(-1).index_select(0, at)
     new = q_at
     if rate is not None:
-        Q_at = Q.reshape(-1)[at] if getattr(Q, "ndim", 0) == q.ndim else Q
+        Q_at = Q.reshape(-1).index_select(0, at) if getattr(Q, "ndim", 0) == q.ndim else Q
         new = clarity_step(q_at, rate, Q_at, dt).to(out.dtype)
-        out.reshape(-1)[at] = new
+        out.reshape(-1).index_copy_(0, at, new)  # a cell seen twice gets the same value twice
     if not return_seen:
         return out
     result, values, start = [], [], 0
@@ -318,6 +330,12 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, r
         values.append((q_at[start:end], new[start:end]))
         start = end
     return (out, result, values) if return_values else (out, result)
+
+
+def _seen_robot(pos, W: int):
+    """The window (robot) of each flat position ``pos`` in ``(K, W)`` windows: ``pos // W`` (a shift for
+    a power of two ``W``)."""
+    return pos >> (W.bit_length() - 1) if W & (W - 1) == 0 else pos // W
 
 
 def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return_values: bool = False):
@@ -336,8 +354,7 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return
             continue
         idx, g = _window_rates(grid, x, sensor, rows, cells)
         pos = np.flatnonzero(g > 0)
-        W = g.shape[1]
-        k = pos >> (W.bit_length() - 1) if W & (W - 1) == 0 else pos // W  # the robot of each seen cell
+        k = _seen_robot(pos, g.shape[1])
         idx_s, g_s = idx.ravel()[pos], g.ravel()[pos]
         if g_s.dtype != np.float64:
             g_s = g_s.astype(np.float64)
@@ -371,8 +388,8 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return
 
 
 def _repeats(rows) -> bool:
-    """Whether some map index occurs twice in ``rows`` (indices >= 0)."""
-    return len(rows) > 1 and int(np.bincount(rows).max()) > 1
+    """Whether some map index occurs twice in ``rows`` (indices >= 0; numpy or torch)."""
+    return len(rows) > 1 and int((np.bincount(rows) if isinstance(rows, np.ndarray) else rows.bincount()).max()) > 1
 
 
 def _decayed(q, Q, dt):
@@ -390,18 +407,32 @@ def _decayed(q, Q, dt):
 def _window_rates(grid: Grid, x, sensor, rows, cells):
     """For robots ``x (K, n)`` measuring maps ``rows``: the windows of :func:`sensor_windows` as flat cell
     indices ``(K, wx * wy)`` into the maps and the sensor's rates there ``(K, wx * wy)`` (at the same cell
-    centres)."""
-    lo, size, top, ar_x, ar_y, offsets = grid._window_constants(sensor.reach)
+    centres). numpy arrays or torch tensors."""
+    torch = not isinstance(x, np.ndarray)
+    lo, size, top, ar_x, ar_y, offsets, ax, ay = grid._window_constants(sensor.reach, x.device if torch else None)
+    if x.dtype != lo.dtype:  # in x's precision, as Python floats would be
+        lo, size = (lo.to(x.dtype), size.to(x.dtype)) if torch else (lo.astype(x.dtype), size.astype(x.dtype))
     ij = to_index((x[:, :2] - sensor.reach - lo) / size - 0.5)  # the windows' corners (i0, j0), as in window_axes
-    np.minimum(np.maximum(ij, 0, out=ij), top, out=ij)  # np.clip is slow on small arrays
+    if torch:
+        ij = ij.clamp_(min=0).minimum(top)
+    else:
+        np.minimum(np.maximum(ij, 0, out=ij), top, out=ij)  # np.clip is slow on small arrays
     i0, j0 = ij[:, 0], ij[:, 1]
-    ax, ay = grid._axes
-    pts = AxisPoints(ax[i0[:, None] + ar_x][:, :, None], ay[j0[:, None] + ar_y][:, None, :])
+    pts = AxisPoints(_take(ax, i0[:, None] + ar_x)[:, :, None], _take(ay, j0[:, None] + ar_y)[:, None, :])
     g = sensor.information_rate(x[:, None, None, :], pts)
-    K, W = len(x), len(offsets)
-    g = g.reshape(K, W) if g.shape == (K, len(ar_x), len(ar_y)) else np.broadcast_to(g, (K, len(ar_x), len(ar_y))).reshape(K, W)
-    corner = np.asarray(rows).astype(np.int64) * cells + i0 * grid.shape[1] + j0  # cell (i0, j0) of map rows[k]
-    return corner[:, None] + offsets, g
+    K, wx, wy = len(x), len(ar_x), len(ar_y)
+    if tuple(g.shape) != (K, wx, wy):
+        g = g.expand(K, wx, wy) if torch else np.broadcast_to(g, (K, wx, wy))
+    rows = rows.long() if torch else np.asarray(rows, dtype=np.int64)
+    corner = rows * cells + i0 * grid.shape[1] + j0  # cell (i0, j0) of map rows[k]
+    return corner[:, None] + offsets, g.reshape(K, wx * wy)
+
+
+def _take(a, idx):
+    """``a[idx]`` of a 1-D ``a``; on torch by ``index_select`` (several times faster on the CPU)."""
+    if isinstance(a, np.ndarray):
+        return a[idx]
+    return a.index_select(0, idx.reshape(-1)).reshape(idx.shape)
 
 
 _SCRATCH = threading.local()  # per thread, kept: the zeroed float64 buffer of _summed_rates

@@ -400,13 +400,18 @@ def _scatter(out: dict, part: dict, rows, n: int, b: Backend, reset: bool = Fals
     nested dicts recurse; float64 unless bool). ``reset``: ``part`` are the metrics of fresh episodes,
     so entries of ``out`` that ``part`` lacks (per-step terms, e.g. reward terms) are zeroed there."""
     torch = b.is_torch
+    every = isinstance(rows, slice) and not rows.start and rows.stop == n and rows.step in (None, 1)
     for k, v in part.items():
         if isinstance(v, dict):
             _scatter(out.setdefault(k, {}), v, rows, n, b, reset)
             continue
         dst = out.get(k)
         if dst is None:
-            dst = out[k] = b.zeros(n, "bool" if to_numpy(v[:0]).dtype == np.bool_ else "float64")
+            dtype = "bool" if _is_bool(v) else "float64"
+            if every and len(v) == n:  # the whole array at once: a copy in its dtype
+                out[k] = b.copy(b.asarray(v, dtype)) if torch else np.array(to_numpy(v), dtype=dtype)
+                continue
+            dst = out[k] = b.zeros(n, dtype)
         dst[rows] = v if not torch else b.asarray(v, str(dst.dtype).removeprefix("torch."))
     if reset:
         for k in set(out) - set(part):

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..._backend import OnDevice
 from ...clarity import clarity_decay
-from ...grid import fuse_clarity_map, update_clarity_map, window_axes
+from ...grid import _take, fuse_clarity_map, update_clarity_map, window_axes
 
 __all__ = ["Robots", "Sensed", "Sensing", "robot_names"]
 
@@ -224,11 +224,11 @@ class Sensing:
                 at = idx - off[k]
             # before - after: the deficit the step removed beyond the decay; the robot's share of the cell's
             # rate of it (total >= g > 0)
-            qt = flat_t[at]
-            decayed = clarity_decay(q_k, Q if flat_Q is None else flat_Q[at], dt)
+            qt = _take(flat_t, at)
+            decayed = clarity_decay(q_k, Q if flat_Q is None else _take(flat_Q, at), dt)
             if torch:
                 share = g / total * ((qt - decayed).clamp_(min=0.0) - (qt - new_k).clamp_(min=0.0))
-                gain.index_add_(0, bn[k], share)
+                gain.index_add_(0, _take(bn, k), share)
                 continue
             before = _sub_clip(qt, decayed)
             after = _sub_clip(qt, new_k)  # new_k: part of the fused step's own temporary
