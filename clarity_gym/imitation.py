@@ -188,10 +188,13 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
                 t0 = time.process_time()
                 rows = _collect(train_env, seeds, expert, base, net, feats, beta, rng, n_steps, bar.update)
                 data.append(rows)
+                t1 = time.process_time()
                 losses = _fit(net, opt, data, settings, rng)
+                t2 = time.process_time()
                 net.eval()
                 score = _validate(val_env, net, base, feats, settings, n_steps, bar.update)
                 net.train()
+                t3 = time.process_time()
                 with held_signals():
                     np.savez(out / "data" / f"round_{r}.npz", **rows)
                     save_team_net(net, out / "checkpoints" / f"round_{r}.safetensors", env_id=env_id, env_kwargs=env_kwargs,
@@ -202,7 +205,8 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
                                       base=settings.base, extra={"round": r, "val_mean_deficit": score})
                     state["rounds"].append({"round": r, "beta": beta, "samples": int(sum(len(d["action"]) for d in data)),
                                             "loss_first": losses[0], "loss_last": losses[-1], "val_mean_deficit": score,
-                                            "cpu_s": time.process_time() - t0})
+                                            "cpu_s": t3 - t0, "collect_cpu_s": t1 - t0, "fit_cpu_s": t2 - t1,
+                                            "validate_cpu_s": t3 - t2})
                     _write_json(record, state)
                 bar.set_postfix_str(f"round {r} val {score:.5f}")
         except KeyboardInterrupt:
