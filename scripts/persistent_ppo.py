@@ -10,6 +10,7 @@ model. Writes OUT/model.safetensors (runs as ``energy-return:nominal=ppo:OUT/mod
 file per checkpoint under OUT/checkpoints/, OUT/progress.csv and OUT/train.json.
 
     python scripts/persistent_ppo.py --steps 1000000 --out runs/persistent_ppo [--init PATH|none] [--seed 0]
+        [--set learning_rate=3e-4 clip_range=0.2]
 """
 
 from __future__ import annotations
@@ -33,7 +34,43 @@ def parse(argv):
     ap.add_argument("--checkpoint-every", type=int, default=131_072, help="env steps between checkpoint policy files "
                     "(0: none; default: %(default)s)")
     ap.add_argument("--horizon", type=float, default=None, help="training episode length in s (default: the env's, 600)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="hyper-parameter overrides of the table, e.g. learning_rate=3e-4 clip_range=0.2")
     return ap.parse_args(argv)
+
+
+def overrides(items) -> dict:
+    """``--set KEY=VALUE`` items as a dict (values read as Python literals, else kept as text); ``ValueError``
+    naming the item without ``=``."""
+    import ast
+
+    out = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"--set items must be KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            out[key.strip()] = text
+    return out
+
+
+def schedules(hp: dict) -> dict:
+    """``learning_rate`` / ``clip_range`` given as ``"lin_X"`` (rl-zoo's linear decay from X to 0) as SB3
+    schedules; ``ValueError`` naming the key for other text."""
+    out = dict(hp)
+    for key in ("learning_rate", "clip_range"):
+        v = out.get(key)
+        if isinstance(v, str):
+            try:
+                x = float(v[4:]) if v.startswith("lin_") else None
+            except ValueError:
+                x = None
+            if x is None or not x > 0:
+                raise ValueError(f"hyper-parameter {key!r} must be a number or 'lin_<number > 0>', got {v!r}")
+            out[key] = lambda progress, x=x: progress * x
+    return out
 
 
 def check(args) -> None:
@@ -50,6 +87,7 @@ def check(args) -> None:
         raise ValueError(f"--horizon must be a finite number of seconds > 0, got {args.horizon}")
     if args.init != "none" and not Path(args.init).is_file():
         raise ValueError(f"--init: no such policy file {args.init!r} (or 'none')")
+    schedules(overrides(args.set))
 
 
 def warm_start(model, path) -> None:
@@ -110,7 +148,7 @@ def main(argv=None) -> int:
     from clarity_gym.wrappers import VectorEnergyReturn
 
     torch.set_num_threads(1)
-    hp = load_hyperparams(ENV_ID, "ppo")
+    hp = schedules({**load_hyperparams(ENV_ID, "ppo"), **overrides(args.set)})
     n_envs = hp.pop("n_envs")
     env_kwargs = {**hp.pop("env_kwargs", {}), "split": "train"}
     if args.horizon is not None:

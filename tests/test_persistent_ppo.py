@@ -25,11 +25,20 @@ def _script():
     (["--checkpoint-every", "-5"], "--checkpoint-every"),
     (["--horizon", "nan"], "--horizon"),
     (["--init", "no/such/file.safetensors"], "--init"),
+    (["--set", "learning_rate"], "--set"),
+    (["--set", "clip_range=fast"], "'clip_range'"),
 ])
 def test_bad_arguments_name_the_argument(argv, match):
     mod = _script()
     with pytest.raises(ValueError, match=match):
         mod.check(mod.parse(argv))
+
+
+def test_set_overrides_read_literals():
+    mod = _script()
+    assert mod.overrides(["learning_rate=3e-4", "clip_range=lin_0.2", "n_epochs=10"]) == {
+        "learning_rate": 3e-4, "clip_range": "lin_0.2", "n_epochs": 10}
+    assert mod.schedules({"clip_range": "lin_0.2"})["clip_range"](0.5) == pytest.approx(0.1)
 
 
 def test_warm_start_acts_as_the_decay_model():
