@@ -302,7 +302,7 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, r
             continue
         flat, g = _window_rates(grid, x, sensor, rows, cells)
         flat, g = flat.reshape(-1), g.reshape(-1)
-        pos = (g > 0).nonzero()[:, 0]
+        pos = torch.arange(len(g), device=g.device).masked_select(g > 0)  # nonzero()[:, 0], cheaper on the CPU
         idx_s, g_s = flat.index_select(0, pos), g.index_select(0, pos)
         dtype = g.dtype if dtype is None else dtype  # the sums' (the first entry's)
         seen.append((_seen_robot(pos, flat.numel() // len(x)), idx_s, g_s))
