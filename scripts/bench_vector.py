@@ -6,6 +6,11 @@ SyncVectorEnv at the same N and to the single env, and checks the targets (nativ
 N = 64 for every id; >= 1e8 cell-updates/s on one core for coverage). Resets are timed separately
 ("reset ms": one reset of all N envs). Episodes autoreset inside the timed loop as they end.
 
+The run also measures the stream bandwidth of this process (a large numpy copy and add, bytes read and
+written per second, best of a few): a coverage env-step must at least read and write its clarity map and
+write the two map observations (clarity and target, float32), about four passes over a map, so
+bandwidth / those bytes bounds its env-steps/s; "x bound" is each coverage row's fraction of that bound.
+
     python scripts/bench_vector.py                       # every id, CPU, one thread, N = 16 64 256 1024
     python scripts/bench_vector.py --ids ClarityLanding-v0 --n 64
     python scripts/bench_vector.py --ids ClarityCoverage-v0 --device cuda --backends torch --n 1024 16384 65536 262144
@@ -30,6 +35,7 @@ for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_v] = _THREADS
 
 import csv  # noqa: E402
+import math  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -126,6 +132,35 @@ def measure(env_id, backend, n, args, sync_device):
     return best, reset_s
 
 
+def stream_bandwidth(mib: int = 64, repeats: int = 5) -> dict:
+    """Bytes read and written per CPU second by a numpy copy (``b = a``: 2 x size) and add
+    (``c = a + b``: 3 x size) of float32 arrays of ``mib`` MiB each, best of ``repeats``."""
+    n = mib * 2**20 // 4
+    a, b, c = np.ones(n, np.float32), np.ones(n, np.float32), np.empty(n, np.float32)
+    out = {}
+    for name, passes, op in (("copy", 2, lambda: np.copyto(c, a)), ("add", 3, lambda: np.add(a, b, out=c))):
+        op()
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.process_time()
+            op()
+            best = min(best, time.process_time() - t0)
+        out[name] = passes * a.nbytes / max(best, 1e-9)
+    return out
+
+
+def step_bytes(env_id, backend) -> int:
+    """The fewest bytes a coverage env-step moves: its clarity map(s) read and written (the maps' dtype) and
+    the clarity and target observations written (float32); 0 for the other tasks."""
+    if not is_coverage(env_id):
+        return 0
+    cfg = gym.make(env_id).unwrapped.config
+    cells = int(np.prod(cfg.grid_shape))
+    maps = cfg.n_robots if getattr(cfg, "sharing", "global") == "range" else 1
+    item = 4 if backend in ("numpy", "torch") else 8  # single env and SyncVectorEnv: float64 maps
+    return maps * cells * (2 * item + 4) + cells * 4
+
+
 def main(argv=None):
     args = parse_args(argv)
     import torch
@@ -144,6 +179,8 @@ def main(argv=None):
         jobs += [(env_id, b, n) for n in args.n for b in backends if b != "single"]
     dev = torch.cuda.get_device_name(args.device) if use_cuda else f"{os.cpu_count()} CPU cores"
     print(f"throughput; {dev}; threads={args.threads}; best of {args.repeats} x {args.seconds} s")
+    bw = stream_bandwidth()
+    print(f"stream bandwidth (this process, one thread): copy {bw['copy'] / 1e9:.3g} GB/s, add {bw['add'] / 1e9:.3g} GB/s")
     rows = []
     try:
         for env_id, backend, n in tqdm(jobs, desc="bench", unit="run", leave=False):
@@ -153,6 +190,14 @@ def main(argv=None):
                              cell_updates_per_s=rate * cells if cells else float("nan"), reset_ms=reset_s * 1e3))
     except KeyboardInterrupt:
         print("interrupted: partial results", file=sys.stderr)
+    again = stream_bandwidth()  # once more at the end: the bound is the better of the two runs
+    bound = max(bw["copy"], bw["add"], again["copy"], again["add"])
+    print(f"stream bandwidth at the end: copy {again['copy'] / 1e9:.3g} GB/s, add {again['add'] / 1e9:.3g} GB/s; "
+          f"bound {bound / 1e9:.3g} GB/s")
+    for r in rows:
+        nbytes = step_bytes(r["env_id"], r["backend"]) if r["backend"] != "torch" or not use_cuda else 0
+        r["bytes_per_step"] = nbytes
+        r["x_bound"] = r["env_steps_per_s"] * nbytes / bound if nbytes else float("nan")
 
     for env_id in args.ids:
         part = [r for r in rows if r["env_id"] == env_id]
@@ -161,14 +206,16 @@ def main(argv=None):
         single = next((r["env_steps_per_s"] for r in part if r["backend"] == "single"), None)
         sync = {r["n"]: r["env_steps_per_s"] for r in part if r["backend"] == "sync"}
         print(f"\n{env_id}")
-        print(f"{'backend':<18}{'N':>7}{'env-steps/s':>14}{'cell-upd/s':>12}{'x sync':>9}{'x single':>10}{'reset ms':>10}")
+        print(f"{'backend':<18}{'N':>7}{'env-steps/s':>14}{'cell-upd/s':>12}{'x sync':>9}{'x single':>10}{'reset ms':>10}"
+              f"{'x bound':>9}")
         for r in part:
             xs = r["env_steps_per_s"] / sync[r["n"]] if r["n"] in sync and r["backend"] != "single" else float("nan")
             x1 = r["env_steps_per_s"] / single if single else float("nan")
             r["x_sync"], r["x_single"] = xs, x1
             label = LABELS[r["backend"]] if is_coverage(env_id) or r["backend"] != "numpy" else "native numpy f64"
             label += f" ({args.device})" if r["backend"] == "torch" and args.device != "cpu" else ""
-            print(f"{label:<18}{r['n']:>7}{r['env_steps_per_s']:>14.4g}{r['cell_updates_per_s']:>12.3g}{xs:>9.2f}{x1:>10.2f}{r['reset_ms']:>10.1f}")
+            print(f"{label:<18}{r['n']:>7}{r['env_steps_per_s']:>14.4g}{r['cell_updates_per_s']:>12.3g}{xs:>9.2f}{x1:>10.2f}{r['reset_ms']:>10.1f}"
+                  f"{r['x_bound']:>9.3f}")
         native = [r for r in part if r["backend"] in ("numpy", "numpy64", "torch")]
         at64 = [r for r in native if r["n"] == 64 and 64 in sync]
         if at64:
@@ -188,7 +235,8 @@ def main(argv=None):
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["env_id", "backend", "n", "env_steps_per_s", "cell_updates_per_s", "x_sync", "x_single", "reset_ms"])
+        w = csv.DictWriter(f, fieldnames=["env_id", "backend", "n", "env_steps_per_s", "cell_updates_per_s", "x_sync", "x_single", "reset_ms",
+                                          "bytes_per_step", "x_bound"])
         w.writeheader()
         w.writerows({k: r.get(k) for k in w.fieldnames} for r in rows)
     print(f"wrote {out}")
