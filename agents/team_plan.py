@@ -7,15 +7,16 @@ CoverageModel`, rebuilt each step from the observation). It is one step of polic
 by default): robot by robot, every candidate first move of robot ``i`` is scored by simulating ``horizon``
 steps in which robots ``< i`` make the moves already chosen for them, robots ``> i`` the base policy's
 move, and every robot then follows the base policy; robot ``i`` keeps the candidate of least summed mean
-deficit ``sum_{h=1..H} D_{t+h}``. The base policy's own move is a candidate (first, so it wins ties), so
-under the model every robot's choice scores no worse than the base policy's over the horizon.
+deficit ``sum_{h=1..H} D_{t+h}``. The robot's current move (at first the base policy's) is the first
+candidate, so it wins ties and, under the model, every choice scores no worse over the horizon than the
+base policy's joint move; ``passes > 1`` sweeps over the robots again from the moves chosen so far.
 
 Candidates of a robot: the base policy's move, ``headings`` directions at full speed, and hovering.
 Single-integrator robots only. With ``sharing="range"`` the planner uses the robots' cell-wise maximum
 map (the team's map); the moves it returns are those of a centralised planner.
 
 Options (``"team-rollout:horizon=10,headings=8,base=team-lloyd"``): ``horizon`` (steps, 1..100),
-``headings`` (4..32), ``base`` (a team baseline spec without options: ``team-lloyd`` or ``team-greedy``).
+``headings`` (4..32), ``passes`` (1..4), ``base`` (``team-lloyd`` or ``team-greedy``).
 """
 
 from __future__ import annotations
