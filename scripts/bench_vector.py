@@ -15,8 +15,7 @@ bandwidth / those bytes bounds its env-steps/s; "x bound" is each coverage row's
     python scripts/bench_vector.py --ids ClarityLanding-v0 --n 64
     python scripts/bench_vector.py --ids ClarityCoverage-v0 --device cuda --backends torch --n 1024 16384 65536 262144
 
-The numpy f64 and torch backends exist for the coverage ids only (the other tasks run in float64 numpy; the team
-ids on numpy, f32 or f64).
+The numpy f64 and torch backends exist for the coverage ids only (the other tasks run in float64 numpy).
 
 Writes ``outputs/bench_vector.csv``. Ctrl-C stops early and still prints what was measured.
 """
@@ -77,8 +76,8 @@ def is_coverage(env_id):
 
 
 def has_torch(env_id):
-    """The single-robot coverage ids run on torch too; the team ids (scripts/bench_team.py) on numpy only."""
-    return is_coverage(env_id) and not env_id.startswith("ClarityCoverageTeam")
+    """The coverage ids (one robot or a team) run on torch too."""
+    return is_coverage(env_id)
 
 
 def make(env_id, backend, n, device):

@@ -234,8 +234,9 @@ class Sensing:
             after = _sub_clip(qt, new_k)  # new_k: part of the fused step's own temporary
             share = g / total
             share *= before - after if before.dtype != after.dtype else np.subtract(before, after, out=before)
-            # every robot's bin is one group's: its sum is that group's bincount (which never gives -0.0)
-            part = np.bincount(k if bn is None else bn[k], weights=share, minlength=B * N)
+            # every robot's bin is one group's: its sum is that group's bincount (which never gives -0.0;
+            # int64 zeros when no cell is seen)
+            part = np.bincount(k if bn is None else bn[k], weights=share, minlength=B * N).astype(np.float64, copy=False)
             gain = part if gain is None else np.add(gain, part, out=gain)
         gain = self.robots.zeros(B * N, "float64") if gain is None else gain
         gain /= self._cells
