@@ -201,3 +201,20 @@ def test_train_dagger_command_line_errors(tmp_path, args, word):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and word in lines[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_committed_team_net_beats_lloyd_on_test_seeds():
+    """docs/teams.md: the committed net is below Lloyd on the test split (here its first 16 seeds)."""
+    model = "agents/models/team_net_decay.safetensors"
+    score = {}
+    for spec in ("team-lloyd", f"team-net:{model}"):
+        env = gym.make_vec(ENV, num_envs=16)
+        pol = make_policy(spec, env)
+        obs, _ = env.reset(seed=0)
+        st, total = pol.initial_state(16), np.zeros(16)
+        for _ in range(100):
+            a, st = pol.act(obs, st)
+            obs, _, _, _, info = env.step(a)
+            total += info["mean_deficit"]
+        score[spec] = total.mean() / 100
+    assert score[f"team-net:{model}"] < 0.95 * score["team-lloyd"]
