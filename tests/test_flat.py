@@ -142,11 +142,20 @@ def test_team_per_robot_flat_views(obs_type):
         np.testing.assert_array_equal(i["sensing_gain"], ri["sensing_gain"])
 
 
-def test_supersuit_takes_the_flat_team_env():
+@pytest.mark.parametrize("obs_type", ["flat", "ego_flat"])
+def test_supersuit_takes_the_flat_team_env(obs_type):
     ss = pytest.importorskip("supersuit")
-    env = ss.flatten_v0(ss.pad_observations_v0(parallel_env("ClarityCoverageTeam-v0", obs_type="flat", grid_shape=(12, 10))))
+    kw = {"obs_type": obs_type, "grid_shape": (12, 10)}
+    env = ss.flatten_v0(ss.pad_observations_v0(parallel_env("ClarityCoverageTeam-v0", **kw)))
     obs, _ = env.reset(seed=0)
     assert all(o.ndim == 1 for o in obs.values())
+    obs, rewards, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+    assert set(obs) == set(rewards) == set(env.agents) and len(set(rewards.values())) == 1  # cooperative
+    vec = ss.pettingzoo_env_to_vec_env_v1(parallel_env("ClarityCoverageTeam-v0", **kw))  # one row per robot
+    rows, _ = vec.reset(seed=0)
+    assert rows.shape == (4, *parallel_env("ClarityCoverageTeam-v0", **kw).observation_space("robot_0").shape)
+    rows, r, *_ = vec.step(np.zeros((4, 2), np.float32))
+    assert rows.shape[0] == 4 and np.all(r == r[0])
 
 
 @pytest.mark.parametrize("env_id", ["ClarityCoverage-v0", "ClarityCoverageTeam-v0"])
