@@ -293,6 +293,7 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, r
     size = q.shape[0] * cells
     out = astype_like(clarity_decay(q, Q, dt), q).contiguous()
     seen, terms, dtype = [], [], None  # per entry: (k, idx, g) of its seen cells; the (cells, rates) it adds
+    sensing = [(x, sensor, torch.as_tensor(rows, device=q.device)) for x, sensor, rows in sensing]
     live = [rows for x, _, rows in sensing if len(x)]
     shared = _repeats(live[0] if len(live) == 1 else torch.cat(live)) if live else False
     for x, sensor, rows in sensing:
