@@ -276,8 +276,8 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, r
     ``>= 0`` (every built-in sensor's are). Returns a new array of ``q``'s dtype.
 
     The rates are added in float64: per entry of ``sensing`` robot by robot (in the order of ``x``), then
-    the entries' sums in their order (on numpy only where windows on one map overlap, in a kept scratch
-    buffer; on torch with ``index_add_``, so on a GPU in any order, equal to float rounding).
+    the entries' sums in their order, only where some map is measured by several robots (on numpy in a kept
+    scratch buffer; on torch with ``index_add_``, so on a GPU in any order, equal to float rounding).
 
     ``return_seen``: also return, per entry of ``sensing``, the cells its robots see as flat arrays
     ``(k, idx, gamma_k, gamma)``: the robot (row of ``x``), the cell's flat index into ``q``, the robot's
@@ -430,7 +430,7 @@ def _window_rates(grid: Grid, x, sensor, rows, cells):
 
 
 def _take(a, idx):
-    """``a[idx]`` of a 1-D ``a``; on torch by ``index_select`` (several times faster on the CPU)."""
+    """``a[idx]`` of a 1-D ``a``; on torch by ``index_select`` (cheaper than advanced indexing)."""
     if isinstance(a, np.ndarray):
         return a[idx]
     return a.index_select(0, idx.reshape(-1)).reshape(idx.shape)
