@@ -161,17 +161,32 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
     net = TeamNet(n_position=feats.n_position, width=settings.width, token=settings.token,
                   neighbours=settings.neighbours, residual=int(base is not None), choices=settings.choices)
     if resume and record.is_file():
-        old = json.loads(record.read_text())
+        try:
+            old = json.loads(record.read_text())
+        except ValueError:
+            raise ValueError(f"{record}: not a JSON record of a dagger run") from None
+        if not isinstance(old, dict):
+            raise ValueError(f"{record}: not a JSON record of a dagger run")
         same = {k: v for k, v in state["settings"].items() if k != "rounds"}
         if old.get("env_id") != env_id or {k: v for k, v in old.get("settings", {}).items() if k != "rounds"} != same:
             raise ValueError(f"{record}: a run of another env or settings; resume needs the same ones (rounds may grow)")
-        state["rounds"] = old["rounds"]
+        rounds = old.get("rounds")
+        if not (isinstance(rounds, list) and all(isinstance(x, dict) and x.get("round") == i
+                                                  and isinstance(x.get("val_mean_deficit"), (int, float))
+                                                  for i, x in enumerate(rounds))):
+            raise ValueError(f"{record}: its 'rounds' are not the record of finished rounds 0, 1, ...")
+        missing = [str(p) for r in range(len(rounds)) for p in (out / "data" / f"round_{r}.npz",
+                                                                 out / "checkpoints" / f"round_{r}.safetensors")
+                   if not p.is_file()]
+        if missing:
+            raise ValueError(f"{record}: resume needs every finished round's files, missing {missing[:2]}")
+        state["rounds"] = rounds
         if state["rounds"]:
             net, _ = load_team_net(out / "checkpoints" / f"round_{len(state['rounds']) - 1}.safetensors")
             net.train()
     (out / "data").mkdir(parents=True, exist_ok=True)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    data = [dict(np.load(out / "data" / f"round_{r}.npz")) for r in range(len(state["rounds"]))]
+    data = [_read_round(out / "data" / f"round_{r}.npz") for r in range(len(state["rounds"]))]
     opt = torch.optim.Adam(net.parameters(), lr=settings.learning_rate)
     rng = np.random.default_rng(seed)
     start = len(state["rounds"])
@@ -302,6 +317,15 @@ def _validate(env, net, base, feats, settings, n_steps, tick) -> float:
         total = total + np.asarray(info["mean_deficit"], dtype=np.float64)
         tick(1)
     return float(np.mean(total / n_steps))
+
+
+def _read_round(path: Path) -> dict:
+    """A round's data, its arrays' headers checked (sizes, no objects) before anything is loaded."""
+    from .field.data import npz_headers
+
+    npz_headers(path)
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
 
 
 def _write_json(path: Path, obj) -> None:

@@ -136,6 +136,12 @@ def test_dagger_writes_rounds_resumes_and_keeps_the_best(tmp_path):
     assert r2.rounds_done == 3 and len(list((tmp_path / "data").glob("round_*.npz"))) == 3
     with pytest.raises(ValueError, match="resume needs the same"):
         train_dagger(ENV, expert, tmp_path, _settings(rounds=3, epochs=2), resume=True, progress=False)
+    (tmp_path / "data" / "round_1.npz").unlink()
+    with pytest.raises(ValueError, match="round_1.npz"):
+        train_dagger(ENV, expert, tmp_path, _settings(rounds=4), resume=True, progress=False)
+    (tmp_path / "dagger.json").write_text("[1, 2")
+    with pytest.raises(ValueError, match="not a JSON record"):
+        train_dagger(ENV, expert, tmp_path, _settings(rounds=4), resume=True, progress=False)
 
 
 @pytest.mark.parametrize("choices", [0, 10])

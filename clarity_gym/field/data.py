@@ -19,7 +19,7 @@ import numpy as np
 from ..grid import Grid
 from .kernels import check_positive
 
-__all__ = ["MAX_DATA_BYTES", "load_field_data", "DataTruth", "ocean_temperature_path"]
+__all__ = ["MAX_DATA_BYTES", "load_field_data", "npz_headers", "DataTruth", "ocean_temperature_path"]
 
 _NETCDF = (".nc", ".nc4")
 #: Largest array a data file may hold, in bytes, checked from its header before it is loaded.
@@ -57,7 +57,7 @@ def _scalar(value, name: str, where: str):
     return v.item()
 
 
-def _npz_headers(path: Path) -> dict:
+def npz_headers(path: Path) -> dict:
     """``{name: (shape, dtype)}`` of an ``.npz`` file's arrays, read from their ``.npy`` headers without
     loading them; ``ValueError`` naming the file when it is no zip of ``.npy`` arrays, an array holds
     objects, or an array claims more bytes than its member stores or than :data:`MAX_DATA_BYTES`."""
@@ -102,7 +102,7 @@ def _no_hint(e: Exception) -> str:
 
 
 def _load_npz(path: Path, key):
-    headers = _npz_headers(path)
+    headers = npz_headers(path)
     try:
         data, name, meta = _read_npz(path, key)
     except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as e:
