@@ -18,6 +18,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The command line with Python's own Ctrl-C handler (a child of a shell that ignores SIGINT inherits that).
+@pytest.fixture(autouse=True)
+def _ctrl_c_raises():
+    """Ctrl-C raises KeyboardInterrupt in this test, whatever handler an earlier test in this worker left."""
+    before = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 RUN = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
        "from clarity_gym.cli import main; sys.exit(main(sys.argv[1:]))")
 STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
