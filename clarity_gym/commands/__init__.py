@@ -39,6 +39,22 @@ def check_at_least(flag: str, value, low: int) -> None:
         raise ValueError(f"{flag} must be >= {low}, got {value}")
 
 
+def policy_specs(text: str) -> list[str]:
+    """The policy specs of ``--policies`` (comma-separated); ``ValueError`` when it names none or a name
+    that is not registered."""
+    from agents import POLICIES
+    from agents.options import split_policy_specs
+
+    try:
+        specs = split_policy_specs(text)
+    except ValueError:
+        raise ValueError(f"--policies names no policy: {text!r}") from None
+    unknown = [s for s in specs if s.partition(":")[0] not in POLICIES]
+    if unknown:
+        raise ValueError(f"unknown policies {unknown}; registered: {sorted(POLICIES)}")
+    return specs
+
+
 def check_out_dir(path: Path, flag: str = "--out") -> Path:
     """Create the output folder ``path`` and check that a file can be written in it; ``ValueError`` naming
     ``flag`` and the path otherwise (an existing file, a read-only folder, ...)."""

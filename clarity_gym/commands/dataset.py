@@ -39,28 +39,21 @@ def add_parser(sub):
 def run(args) -> int:
     import contextlib
 
-    from agents import POLICIES, policy_factories
-    from agents.options import parse_assignments, split_policy_specs
+    from agents import policy_factories
+    from agents.options import parse_assignments
     from clarity_gym._progress import no_progress
     from clarity_gym._signals import EXIT_STATUS, sigterm_as_ctrl_c, stop_message
     from clarity_gym.datasets import check_dataset_id, dataset_path, record_dataset, require_minari
 
-    from . import check_at_least, check_env_id, fail
+    from . import check_at_least, check_env_id, fail, policy_specs
     from .evaluate import default_policies
     from .runs import versions
 
     try:
         require_minari("clarity-gym dataset")
         check_env_id(args.env)
-        if args.policies is None:
-            args.policies = default_policies(args.env)
-        try:
-            specs = split_policy_specs(args.policies)
-        except ValueError:
-            raise ValueError(f"--policies names no policy: {args.policies!r}") from None
-        unknown = [s for s in specs if s.partition(":")[0] not in POLICIES]
-        if unknown:
-            raise ValueError(f"unknown policies {unknown}; registered: {sorted(POLICIES)}")
+        args.policies = args.policies if args.policies is not None else default_policies(args.env)
+        specs = policy_specs(args.policies)
         if len(set(specs)) != len(specs):
             raise ValueError(f"--policies names a policy twice: {specs}")
         check_at_least("--episodes", args.episodes, 1)

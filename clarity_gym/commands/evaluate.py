@@ -119,27 +119,20 @@ def add_ray_option(p, note: str = "") -> None:
 def run(args) -> int:
     import contextlib
 
-    from agents import POLICIES, policy_factories
-    from agents.options import parse_assignments, split_policy_specs
+    from agents import policy_factories
+    from agents.options import parse_assignments
     from clarity_gym._progress import no_progress
     from clarity_gym._signals import EXIT_STATUS, sigterm_as_ctrl_c, stop_message
     from clarity_gym.distributed import ray_executor, require_ray
     from clarity_gym.evaluation import CsvWriter, evaluate, write_csv
     from clarity_gym.evaluation.harness import check_runs
 
-    from . import check_at_least, check_env_id, check_out_dir, fail
+    from . import check_at_least, check_env_id, check_out_dir, fail, policy_specs
 
     try:
         check_env_id(args.env)
-        if args.policies is None:
-            args.policies = default_policies(args.env)
-        try:
-            specs = split_policy_specs(args.policies)
-        except ValueError:
-            raise ValueError(f"--policies names no policy: {args.policies!r}") from None
-        unknown = [s for s in specs if s.partition(":")[0] not in POLICIES]
-        if unknown:
-            raise ValueError(f"unknown policies {unknown}; registered: {sorted(POLICIES)}")
+        args.policies = args.policies if args.policies is not None else default_policies(args.env)
+        specs = policy_specs(args.policies)
         check_at_least("--seeds", args.seeds, 1)
         check_at_least("--seed-start", args.seed_start, 0)
         check_at_least("--steps", args.steps, 1)

@@ -111,15 +111,20 @@ def run(args) -> int:
         print(f"mean episode return: first rollout {result.episode_returns[0]:.4g}, last {result.episode_returns[-1]:.4g}")
     print(f"wrote {result.model_path} (SB3, to continue training)\nwrote {result.policy_path} (policy file, for acting)")
     if args.save_to is not None:
-        dst = args.save_to if args.save_to.suffix == ".safetensors" else args.save_to.with_suffix(".safetensors")
-        shutil.copyfile(result.policy_path, dst)
-        print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB, for acting)")
+        _save_copy(result.policy_path, args.save_to)
     if result.interrupted:
         from clarity_gym._signals import EXIT_STATUS, stop_message
 
         print(f"{stop_message(result.stopped_by)}: the saved model is the one at that point", file=sys.stderr)
         return EXIT_STATUS[result.stopped_by or "SIGINT"]
     return 0
+
+
+def _save_copy(src: Path, save_to: Path) -> None:
+    """``--save-to``: a copy of the policy file ``src`` (suffix ``.safetensors``)."""
+    dst = save_to if save_to.suffix == ".safetensors" else save_to.with_suffix(".safetensors")
+    shutil.copyfile(src, dst)
+    print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB, for acting)")
 
 
 def _dagger(args, out: Path) -> int:
@@ -164,9 +169,7 @@ def _dagger(args, out: Path) -> int:
         print(f"best round {result.best_round} (validation {result.best_score:.5f}); wrote {result.model_path} "
               f"(team-net:{result.model_path})")
         if args.save_to is not None:
-            dst = args.save_to if args.save_to.suffix == ".safetensors" else args.save_to.with_suffix(".safetensors")
-            shutil.copyfile(result.model_path, dst)
-            print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB, for acting)")
+            _save_copy(result.model_path, args.save_to)
     if result.interrupted:
         print(f"{stop_message(result.stopped_by)}: the finished rounds are kept in {out}", file=sys.stderr)
         return EXIT_STATUS[result.stopped_by or "SIGINT"]
@@ -205,9 +208,7 @@ def _tune(args, out: Path, kwargs: dict) -> int:
         print(f"best {res.best['metric']} {res.best['score']:.4g} ({res.best['env_steps']} env steps): "
               f"{res.best['searched']}\nwrote {res.best_dir} (model.safetensors, model.zip, best.json)")
         if args.save_to is not None:
-            dst = args.save_to if args.save_to.suffix == ".safetensors" else args.save_to.with_suffix(".safetensors")
-            shutil.copyfile(res.best_dir / "model.safetensors", dst)
-            print(f"wrote {dst}")
+            _save_copy(res.best_dir / "model.safetensors", args.save_to)
     if res.interrupted:
         print("interrupted: the table covers the trials at that point", file=sys.stderr)
         return 130
