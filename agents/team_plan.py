@@ -99,7 +99,7 @@ class TeamRolloutPolicy(Policy):
         C = len(self._moves) + 1  # candidates: the base move, the headings, hover
         chosen = base_action.copy()
         rep = np.repeat(np.arange(B), C)
-        s_rep = _take(s0, rep)
+        s_rep = s0.index(rep)
         st_rep = {k: np.repeat(v, C, axis=0) for k, v in (state or {}).items()}
         for i in list(range(N)) * self.passes:
             first = np.repeat(chosen[:, None], C, 1)  # (B, C, N, 2)
@@ -127,12 +127,6 @@ class TeamRolloutPolicy(Policy):
         if self._per_episode_Q:
             obs["decay"] = s.Q.reshape(len(s.x), -1)
         return obs
-
-
-def _take(state, rows):
-    """The rows ``rows`` of a model state (a copy)."""
-    return dataclasses.replace(state, **{f.name: getattr(state, f.name)[rows] for f in dataclasses.fields(state)
-                                         if getattr(state, f.name) is not None})
 
 
 def make_team_rollout(env, arg=None, **kwargs) -> TeamRolloutPolicy:

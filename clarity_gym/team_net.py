@@ -55,7 +55,6 @@ class TeamFeatures:
         self.model = CoverageModel(dataclasses.replace(config, obs_type="ego"), dtype=np.float32)
         self.n_robots = config.n_robots
         self.grid = config.grid
-        self.per_episode_Q = isinstance(config.Q, str)
         sp = self.model.robot_observation_space().spaces
         self.pool = _pool_shape(self.model)
         self.local = int(round(math.sqrt(sp["local_deficit"].shape[0])))
@@ -81,14 +80,13 @@ class TeamFeatures:
         per = m.observe_robots(st)
         px, py = self.pool
         M = B * N
-        off, dist, mask = self._neighbours(x[..., :2])  # (B, N, K, 2), (B, N, K), (B, N, K)
+        off, dist, mask, near = self._neighbours(x[..., :2])  # (B, N, K, 2), (B, N, K) twice, (B, N, N)
         cell = self._pool_index(x[..., :2])  # (B, N) block of each robot
         glob = np.zeros((B, N, 4, px * py), np.float32)
         glob[:, :, 0] = per["global_deficit"]
         glob[:, :, 1] = per["global_target"]
         b_idx, n_idx = np.meshgrid(np.arange(B), np.arange(N), indexing="ij")
         glob[b_idx, n_idx, 2, cell] = 1.0
-        near = self._near_matrix(x[..., :2])  # (B, N, N): j is a neighbour of i
         counts = np.zeros((B, N, px * py), np.float32)
         np.add.at(counts, (np.arange(B)[:, None, None], np.arange(N)[None, :, None], cell[:, None, :]), near)
         glob[:, :, 3] = counts
@@ -101,13 +99,9 @@ class TeamFeatures:
             "mask": mask.reshape(M, self.k),
         }
 
-    def _near_matrix(self, p):
-        """``(B, N, N)``: robot ``j`` is a neighbour of robot ``i`` (not itself; within ``comm_radius`` if ranged)."""
-        near = np.sqrt(((p[:, :, None] - p[:, None]) ** 2).sum(-1)) <= self.radius
-        near[:, np.arange(p.shape[1]), np.arange(p.shape[1])] = False
-        return near
-
     def _neighbours(self, p):
+        """Offsets, distances and mask of each robot's ``K`` nearest neighbours, and ``near (B, N, N)``:
+        robot ``j`` is a neighbour of robot ``i`` (not itself; within ``comm_radius`` if ranged)."""
         B, N, _ = p.shape
         rel = (p[:, None, :, :] - p[:, :, None, :]) * self._scale  # (B, N, N, 2): j relative to i
         d_phys = np.sqrt(((p[:, None, :, :] - p[:, :, None, :]) ** 2).sum(-1))
@@ -124,7 +118,7 @@ class TeamFeatures:
         mask[..., :k] = np.take_along_axis(near, order, 2)
         off *= mask[..., None]
         dist *= mask
-        return off, dist, mask
+        return off, dist, mask, near
 
     def _pool_index(self, p):
         px, py = self.pool
