@@ -38,3 +38,16 @@ def test_every_subcommand_and_option_has_help(name):
         if isinstance(action, argparse._HelpAction):
             continue
         assert action.help and action.help.strip(), f"clarity-gym {name} {'/'.join(action.option_strings) or action.dest}: no help"
+
+
+@pytest.mark.parametrize("name", sorted(_subparsers(build_parser())))
+def test_a_repeated_key_value_option_keeps_every_value(name):
+    """``--set a=1 --set b=2`` is ``--set a=1 b=2``: no KEY=VALUE option drops the earlier ones."""
+    sub = _subparsers(build_parser())[name]
+    lists = [a for a in sub._actions if a.nargs == "*" and a.metavar == "KEY=VALUE"]
+    for action in lists:
+        flag = action.option_strings[0]
+        ns = argparse.Namespace(**{action.dest: action.default})
+        for value in (["a=1"], ["b=2"]):  # what parsing ``FLAG a=1 FLAG b=2`` does with it
+            action(sub, ns, value, flag)
+        assert getattr(ns, action.dest) == ["a=1", "b=2"], f"clarity-gym {name} {flag}"

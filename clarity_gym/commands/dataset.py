@@ -30,7 +30,7 @@ def add_parser(sub):
                    help="first seed: episode i of each policy runs on seed S + i (default: %(default)s)")
     p.add_argument("--steps", type=int, default=None, metavar="N",
                    help="max steps per episode (default: the whole episode); a cut episode is marked truncated")
-    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+    p.add_argument("--env-kwargs", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="env config overrides, e.g. start=random obs_type=flat (kept in the dataset's env spec)")
     p.add_argument("--no-progress", action="store_true", help="hide every progress bar (an HJB policy's solve too)")
     p.set_defaults(func=run)

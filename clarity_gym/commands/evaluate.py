@@ -53,7 +53,7 @@ def add_parser(sub):
     p.add_argument("--steps", type=int, default=None, help="max steps per episode (default: the whole episode)")
     p.add_argument(
         "--env-kwargs",
-        nargs="*",
+        nargs="*", action="extend",
         default=[],
         metavar="KEY=VALUE",
         help="env config overrides, e.g. terminate_at_target=False start=random",

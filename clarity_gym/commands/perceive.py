@@ -40,7 +40,7 @@ def add_parser(sub):
     p.add_argument("--controls-per-axis", type=int, default=3, metavar="N", help="control grid per axis (default: %(default)s)")
     p.add_argument("--cache-dir", type=Path, default=None, metavar="DIR", help="oracle cache (default: $CLARITY_GYM_CACHE or ~/.cache/clarity_gym)")
     p.add_argument("--no-cache", action="store_true", help="always solve, store nothing")
-    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=8")
+    p.add_argument("--env-kwargs", nargs="*", action="extend", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=8")
     p.add_argument("--out", type=Path, default=Path("outputs/perceive"), metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)

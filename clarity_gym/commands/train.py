@@ -35,13 +35,13 @@ def add_parser(sub):
     )
     p.add_argument(
         "--set",
-        nargs="*",
+        nargs="*", action="extend",
         default=[],
         metavar="KEY=VALUE",
         help="hyper-parameter overrides, e.g. n_envs=16 learning_rate=1e-4",
     )
     p.add_argument(
-        "--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=20"
+        "--env-kwargs", nargs="*", action="extend", default=[], metavar="KEY=VALUE", help="env config overrides, e.g. horizon=20"
     )
     p.add_argument("--checkpoint-every", type=int, default=250_000, metavar="N",
                    help="env steps between checkpoints, 0: none; else at least n_envs (default: %(default)s)")
@@ -52,7 +52,7 @@ def add_parser(sub):
         metavar="PATH",
         help="also write the policy file (weights and plain data, no code; same actions) here (.safetensors)",
     )
-    p.add_argument("--shield", nargs="*", default=None, metavar="KEY=VALUE",
+    p.add_argument("--shield", nargs="*", action="extend", default=None, metavar="KEY=VALUE",
                    help="ClarityLanding-v0: filter every action through the clarity CBF-QP while training "
                         "(options alpha1, alpha2, margin, tilt_limit, e.g. --shield margin=0.01)")
     p.add_argument("--tune", type=Path, default=None, metavar="SPEC",
