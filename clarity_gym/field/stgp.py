@@ -163,8 +163,12 @@ class MaternSampler:
         if b == 0:
             return np.empty((0, nx, ny))
         mx, my, root = self._data
-        x = sfft.irfft2(root * sfft.rfft2(z.reshape(b, mx, my)), s=(mx, my))
-        return np.ascontiguousarray(x[:, :nx, :ny])
+        f = sfft.rfft2(z.reshape(b, mx, my))
+        f *= root
+        # irfft2 with s=(mx, my), cropped: the inverse along x (complex), then the real inverse along y of
+        # the nx rows kept only (the same transforms in the same order, so the same numbers)
+        f = sfft.ifft(f, axis=-2, overwrite_x=True)[:, :nx]
+        return np.ascontiguousarray(sfft.irfft(f, n=my, axis=-1)[:, :, :ny])
 
     def sample(self, rng: np.random.Generator, batch: int = 1) -> np.ndarray:
         """``transform(rng.standard_normal((batch, n_normals)))``."""
