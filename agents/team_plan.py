@@ -15,6 +15,10 @@ Candidates of a robot: the base policy's move, ``headings`` directions at full s
 Single-integrator robots only. With ``sharing="range"`` the planner uses the robots' cell-wise maximum
 map (the team's map); the moves it returns are those of a centralised planner.
 
+After each ``act`` the planner's scores are ``candidate_costs``, ``(B, N, headings + 2)``: robot ``i``'s summed
+mean deficit of each candidate, in the order above (the last pass's), which an imitation learner may weigh
+its choices by (``regret_weight`` of :mod:`clarity_gym.imitation`).
+
 Options (``"team-rollout:horizon=10,headings=8,base=team-lloyd"``): ``horizon`` (steps, 1..100),
 ``headings`` (4..32), ``passes`` (1..4), ``base`` (``team-lloyd`` or ``team-greedy``).
 """
@@ -72,6 +76,7 @@ class TeamRolloutPolicy(Policy):
         if self._per_episode_Q and "decay" not in getattr(observation_space, "spaces", {}):
             raise ValueError(f"{self.where} needs the decay map in the observation: make the env with obs_keys=('decay',)")
         self._moves = heading_moves(self.headings)  # (K + 1, 2): the headings at full speed, hovering
+        self.candidate_costs = None  #: (B, N, C) after ``act``: each robot's candidates' summed mean deficit
 
     def initial_state(self, batch_size: int):
         return self.base.initial_state(batch_size)
@@ -98,6 +103,7 @@ class TeamRolloutPolicy(Policy):
         B, N = base_action.shape[:2]
         C = len(self._moves) + 1  # candidates: the base move, the headings, hover
         chosen = base_action.copy()
+        costs = np.zeros((B, N, C))
         rep = np.repeat(np.arange(B), C)
         s_rep = s0.index(rep)
         st_rep = {k: np.repeat(v, C, axis=0) for k, v in (state or {}).items()}
@@ -108,6 +114,8 @@ class TeamRolloutPolicy(Policy):
             cost = self._rollout(s_rep, st_rep, first.reshape(B * C, N, -1)).reshape(B, C)
             best = cost.argmin(1)
             chosen[:, i] = first[np.arange(B), best, i]
+            costs[:, i] = cost
+        self.candidate_costs = costs
         return chosen.astype(np.float32), base_next
 
     def _rollout(self, s, base_state, first):

@@ -5,7 +5,11 @@ Round 0 flies the expert on ``n_envs`` training episodes and records every robot
 expert's action for it. Each later round ``r`` flies the network (the expert's action for a whole team with
 probability ``beta0 * beta_decay^(r - 1)``), labels every visited state with the expert's action, adds them
 to the data, and fits the network to all data so far: mean squared error on the action, or for a choosing
-net (``choices``) cross-entropy on the candidate move nearest the expert's. After each round the
+net (``choices``) cross-entropy on the candidate move nearest the expert's, plus ``regret_weight`` times the
+expected regret of the net's choice distribution, ``sum_c softmax(z)_c (J_c - min J) / s``, where ``J_c`` are
+the expert's own scores of the candidates (an expert exposing ``candidate_costs`` after ``act``, as
+``team-rollout`` does) and ``s`` the data's mean spread ``max J - min J``: cost-sensitive classification,
+which weighs a state by how much its choice matters. After each round the
 network flies the validation seeds; the best round's network is ``model.safetensors``.
 
 The expert is a ready policy object of the usual contract on the team ``dict`` observation (the command line
@@ -54,6 +58,7 @@ class DaggerSettings:
     expert: str = "team-rollout"  #: the expert's policy spec (resolved by the caller)
     base: str | None = None  #: a residual net's base team policy spec (resolved by the caller), or none
     choices: int = 0  #: with a base: choose among its move, ``choices - 2`` headings, hovering (0: regress)
+    regret_weight: float = 0.0  #: a choosing net's weight on the expected regret under the expert's scores
     env_kwargs: dict = field(default_factory=dict)  #: env config overrides for training
 
     @classmethod
@@ -82,6 +87,11 @@ class DaggerSettings:
             raise ValueError(f"{where} key 'choices' needs a base policy (key 'base')")
         if s.base is not None and (not isinstance(s.base, str) or not s.base.strip()):
             raise ValueError(f"{where} key 'base' must be a policy spec, got {s.base!r}")
+        w = s.regret_weight
+        if not (isinstance(w, (int, float)) and not isinstance(w, bool) and 0 <= w <= 1000):
+            raise ValueError(f"{where} key 'regret_weight' must be a number in [0, 1000], got {w!r}")
+        if w and not s.choices:
+            raise ValueError(f"{where} key 'regret_weight' weighs a choosing net's choices: it needs 'choices'")
         if not isinstance(s.env_kwargs, dict):
             raise ValueError(f"{where} key 'env_kwargs' must be a table, got {s.env_kwargs!r}")
         return s
@@ -158,6 +168,9 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
     torch.manual_seed(seed)
     if (base is None) != (settings.base is None):
         raise ValueError("a residual team net needs both its base policy object and the spec settings.base")
+    if settings.regret_weight and not hasattr(expert, "candidate_costs"):
+        raise ValueError(f"regret_weight needs an expert that scores its candidates (candidate_costs), "
+                         f"got a {type(expert).__name__}")
     net = TeamNet(n_position=feats.n_position, width=settings.width, token=settings.token,
                   neighbours=settings.neighbours, residual=int(base is not None), choices=settings.choices)
     if resume and record.is_file():
@@ -168,7 +181,8 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
         if not isinstance(old, dict):
             raise ValueError(f"{record}: not a JSON record of a dagger run")
         same = {k: v for k, v in state["settings"].items() if k != "rounds"}
-        if old.get("env_id") != env_id or {k: v for k, v in old.get("settings", {}).items() if k != "rounds"} != same:
+        old_settings = {**dataclasses.asdict(DaggerSettings()), **(old.get("settings") or {})}  # keys added since
+        if old.get("env_id") != env_id or {k: v for k, v in old_settings.items() if k != "rounds"} != same:
             raise ValueError(f"{record}: a run of another env or settings; resume needs the same ones (rounds may grow)")
         rounds = old.get("rounds")
         if not (isinstance(rounds, list) and all(isinstance(x, dict) and x.get("round") == i
@@ -201,7 +215,8 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
                 beta = 1.0 if r == 0 else settings.beta0 * settings.beta_decay ** (r - 1)
                 seeds = [TRAIN_SEED_START + (seed * settings.rounds + r) * settings.n_envs + i for i in range(settings.n_envs)]
                 t0 = time.process_time()
-                rows = _collect(train_env, seeds, expert, base, net, feats, beta, rng, n_steps, bar.update)
+                rows = _collect(train_env, seeds, expert, base, net, feats, beta, rng, n_steps, bar.update,
+                                settings.choices if settings.regret_weight else 0)
                 data.append(rows)
                 t1 = time.process_time()
                 losses = _fit(net, opt, data, settings, rng)
@@ -245,8 +260,9 @@ def _features(feats, base, obs, bst):
     return f, bst
 
 
-def _collect(env, seeds, expert, base, net, feats, beta, rng, n_steps, tick) -> dict:
-    """One round's episodes: every visited robot state's features and the expert's action for it."""
+def _collect(env, seeds, expert, base, net, feats, beta, rng, n_steps, tick, costs: int = 0) -> dict:
+    """One round's episodes: every visited robot state's features and the expert's action for it (with
+    ``costs``, also its ``costs`` of that many candidates)."""
     from .team_net import net_actions
 
     obs, _ = env.reset(seed=seeds)
@@ -258,7 +274,14 @@ def _collect(env, seeds, expert, base, net, feats, beta, rng, n_steps, tick) -> 
         a_exp, est = expert.act(obs, est)
         a_exp = np.asarray(a_exp, dtype=np.float32)
         f, bst = _features(feats, base, obs, bst)
-        parts.append(_flatten(f, a_exp))
+        row = _flatten(f, a_exp)
+        if costs:
+            c = np.asarray(expert.candidate_costs, dtype=np.float32)
+            if c.shape != (*a_exp.shape[:2], costs):
+                raise ValueError(f"the expert scored candidates of shape {c.shape}; the net chooses among {costs} "
+                                 f"(give the expert choices - 2 headings)")
+            row["costs"] = c.reshape(-1, costs)
+        parts.append(row)
         a = a_exp
         if beta < 1.0:  # the network flies the teams the expert does not
             a_net = net_actions(net, f).reshape(a_exp.shape)
@@ -283,6 +306,12 @@ def _fit(net, opt, data, settings, rng) -> list[float]:
 
         cand = candidate_moves(allx["base"].numpy(), net.choices)
         labels = torch.as_tensor(((cand - allx["action"].numpy()[:, None]) ** 2).sum(-1).argmin(1))
+    if settings.regret_weight:
+        if not all("costs" in d for d in data):
+            raise ValueError("regret_weight needs the expert's candidate costs in every round's data")
+        c = np.concatenate([d["costs"] for d in data]).astype(np.float64)
+        regret = c - c.min(1, keepdims=True)
+        regret = torch.as_tensor(regret / max(float(regret.max(1).mean()), 1e-12), dtype=torch.float32)
     losses = []
     for _ in range(settings.epochs):
         perm = torch.as_tensor(rng.permutation(n))
@@ -292,6 +321,8 @@ def _fit(net, opt, data, settings, rng) -> list[float]:
             pred = net(*(allx[k][idx] for k in keys))  # a residual net's unclipped base + correction
             if net.choices:  # cross-entropy on the candidate nearest the expert's move
                 loss = torch.nn.functional.cross_entropy(pred, labels[idx])
+                if settings.regret_weight:
+                    loss = loss + settings.regret_weight * (pred.softmax(1) * regret[idx]).sum(1).mean()
             else:
                 loss = ((pred - allx["action"][idx]) ** 2).sum(1).mean()
             opt.zero_grad()

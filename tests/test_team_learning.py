@@ -54,6 +54,24 @@ def test_rollout_is_deterministic_and_checks_its_options():
         make_policy("team-rollout", gym.make("ClarityCoverageDecay-v0"))
 
 
+def test_rollout_scores_every_candidate_and_keeps_the_cheapest():
+    env, obs = _obs(3, seed=5)
+    pol = make_policy("team-rollout:horizon=3,headings=6", env)
+    st = pol.initial_state(3)
+    chosen, _ = pol.act(obs, st)
+    c = pol.candidate_costs
+    assert c.shape == (3, 4, 6 + 2) and np.all(np.isfinite(c))
+    best = c.argmin(-1)
+    base, _ = pol.base.act(obs, st)
+    moves = np.concatenate([np.asarray(base, np.float64)[:, :, None],
+                            np.broadcast_to(pol._moves, (3, 4, *pol._moves.shape))], 2)
+    picked = np.take_along_axis(moves, best[..., None, None], 2)[:, :, 0]
+    np.testing.assert_allclose(chosen, picked, atol=1e-6)  # each robot flies its cheapest candidate
+    s0 = pol.plan_state(obs)  # robot 0's first candidate is the base's joint move
+    np.testing.assert_allclose(c[:, 0, 0], pol._rollout(s0, {k: v.copy() for k, v in st.items()},
+                                                        np.asarray(base, dtype=np.float64)), rtol=1e-6)
+
+
 # --------------------------------------------------------------------------------------- features, net
 @pytest.mark.parametrize("n_robots", [2, 4, 8])
 def test_net_is_invariant_to_the_order_of_the_robots(n_robots):
@@ -173,6 +191,54 @@ def test_choosing_net_flies_the_candidate_it_scores_best():
     np.testing.assert_allclose(cand[0, 1:-1], heading_moves(4)[:-1], atol=1e-7)
     with pytest.raises(ValueError, match="choices"):
         DaggerSettings.from_dict({"choices": 10})  # needs a base
+
+
+def test_dagger_records_the_experts_costs_and_checks_regret_weight(tmp_path):
+    env = gym.make(ENV)
+    lloyd = make_policy("team-lloyd", env)
+    expert = make_policy("team-rollout:horizon=2,headings=8", env)
+    kw = dict(rounds=1, base="team-lloyd", choices=10, regret_weight=1.0)
+    train_dagger(ENV, expert, tmp_path / "a", _settings(**kw), base=lloyd, progress=False)
+    with np.load(tmp_path / "a" / "data" / "round_0.npz") as z:
+        assert z["costs"].shape == (2 * 100 * 4, 10) and np.all(np.isfinite(z["costs"]))
+    with pytest.raises(ValueError, match="candidate_costs"):  # team-lloyd scores nothing
+        train_dagger(ENV, lloyd, tmp_path / "b", _settings(**kw), base=lloyd, progress=False)
+    with pytest.raises(ValueError, match="headings"):  # 6 headings + 2 is not the net's 10 choices
+        train_dagger(ENV, make_policy("team-rollout:horizon=2,headings=6", env), tmp_path / "c", _settings(**kw),
+                     base=lloyd, progress=False)
+    with pytest.raises(ValueError, match="regret_weight"):
+        DaggerSettings.from_dict({"regret_weight": 1.0})  # a choosing net's option
+    with pytest.raises(ValueError, match="regret_weight"):
+        DaggerSettings.from_dict({"regret_weight": -1, "base": "team-lloyd", "choices": 10})
+
+
+@pytest.mark.parametrize("weight, wanted", [(0.0, 0), (30.0, 3)])
+def test_regret_weight_steers_the_choice_to_the_experts_cheapest(weight, wanted):
+    """The expert's move is candidate 0 but its scores make candidate 3 far cheaper: cross-entropy alone
+    learns 0, enough weight on the expected regret learns 3."""
+    import torch
+
+    import clarity_gym.imitation as im
+
+    env, obs = _obs(2, seed=4)
+    f = TeamFeatures(env.unwrapped.config)(obs)
+    M = len(f["position"])
+    rows = {k: np.repeat(v, 32, axis=0) for k, v in f.items()}
+    rows["base"] = np.full((32 * M, 2), 0.2, np.float32)
+    rows["action"] = rows["base"].copy()  # the expert flew candidate 0
+    costs = np.ones((32 * M, 10), np.float32)
+    costs[:, 0], costs[:, 3] = 1.01, 0.0
+    rows["costs"] = costs
+    torch.manual_seed(0)
+    net = TeamNet(n_position=2, width=32, token=8, residual=1, choices=10)
+    settings = _settings(base="team-lloyd", choices=10, regret_weight=weight, epochs=30, batch_size=64,
+                         learning_rate=3e-3)
+    im._fit(net, torch.optim.Adam(net.parameters(), lr=3e-3), [rows], settings, np.random.default_rng(0))
+    net.eval()
+    with torch.no_grad():
+        picks = net(*(torch.as_tensor(f[k]) if k != "base" else torch.as_tensor(rows["base"][:M])
+                      for k in ("glob", "local", "position", "others", "mask", "base"))).argmax(1)
+    assert np.all(picks.numpy() == wanted)
 
 
 def test_dagger_stopped_keeps_the_finished_rounds(tmp_path, monkeypatch):
