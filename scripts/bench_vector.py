@@ -17,6 +17,11 @@ bandwidth / those bytes bounds its env-steps/s; "x bound" is each coverage row's
 
 The numpy f64 and torch backends exist for the coverage ids only (the other tasks run in float64 numpy).
 
+With ``multi-agent-coverage`` installed (a C++/OpenMP batched 4-agent coverage env on a 32 x 32 map; the
+``bench`` extra), its ``BatchedGridEnv`` runs in the same run at every N beside the team ids (global
+communication, the shape of ``ClarityCoverageTeamDecay-v0``), and each team row prints its ratio to it
+("x peer"); ``--no-peer`` leaves it out.
+
 Writes ``outputs/bench_vector.csv``. Ctrl-C stops early and still prints what was measured.
 """
 
@@ -63,6 +68,7 @@ def parse_args(argv=None):
     p.add_argument("--seconds", type=float, default=1.0, help="timed seconds per measurement (best of --repeats)")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats per measurement; the best is kept")
     p.add_argument("--threads", type=int, default=1, help="CPU threads for numpy/torch (default 1: the one-core figure)")
+    p.add_argument("--no-peer", action="store_true", help="leave out multi-agent-coverage even when installed")
     p.add_argument("--out", default="outputs/bench_vector.csv")
     return p.parse_args(argv)
 
@@ -131,6 +137,46 @@ def measure(env_id, backend, n, args, sync_device):
     return best, reset_s
 
 
+PEER = "multi-agent-coverage"
+
+
+def peer_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("multi_agent_coverage") is not None
+
+
+def measure_peer(n, args):
+    """(env-steps/s, reset seconds) of multi-agent-coverage's ``BatchedGridEnv`` (4 agents, 32 x 32, global
+    communication, autoreset) at ``n`` envs, timed as :func:`measure` times ours."""
+    from multi_agent_coverage.env_wrapper import BatchedGridEnv
+
+    env = BatchedGridEnv(num_envs=n, n_agents=4, map_size=32, device="cpu", seed=0, global_comms=True)
+    t0 = time.perf_counter()
+    env.reset(seed=0)
+    reset_s = time.perf_counter() - t0
+    rng = np.random.default_rng(0)
+    actions = [rng.uniform(-1, 1, (n, 4, 2)).astype(np.float32) for _ in range(8)]
+    for a in actions[:3]:
+        env.step(a)
+    best = 0.0
+    for _ in range(args.repeats):
+        k, t0 = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                env.step(a)
+            k += len(actions)
+            dt = time.perf_counter() - t0
+            if dt >= args.seconds:
+                break
+        best = max(best, k * n / dt)
+    return best, reset_s
+
+
+def is_team(env_id):
+    return env_id.startswith("ClarityCoverageTeam")
+
+
 def stream_bandwidth(mib: int = 64, repeats: int = 5) -> dict:
     """Bytes read and written per CPU second by a numpy copy (``b = a``: 2 x size) and add
     (``c = a + b``: 3 x size) of float32 arrays of ``mib`` MiB each, best of ``repeats``."""
@@ -176,6 +222,9 @@ def main(argv=None):
         backends = [b for b in args.backends if (is_coverage(env_id) or b in COMMON) and (b != "torch" or has_torch(env_id))]
         jobs += [(env_id, "single", 1)] if "single" in backends else []
         jobs += [(env_id, b, n) for n in args.n for b in backends if b != "single"]
+    peer = not args.no_peer and peer_available() and any(is_team(i) for i in args.ids)
+    if peer:
+        jobs += [(PEER, PEER, n) for n in args.n]
     dev = torch.cuda.get_device_name(args.device) if use_cuda else f"{os.cpu_count()} CPU cores"
     print(f"throughput; {dev}; threads={args.threads}; best of {args.repeats} x {args.seconds} s")
     bw = stream_bandwidth()
@@ -183,6 +232,11 @@ def main(argv=None):
     rows = []
     try:
         for env_id, backend, n in tqdm(jobs, desc="bench", unit="run", leave=False):
+            if backend == PEER:
+                rate, reset_s = measure_peer(n, args)
+                rows.append(dict(env_id=PEER, backend=PEER, n=n, env_steps_per_s=rate, cell_updates_per_s=rate * 1024,
+                                 reset_ms=reset_s * 1e3))
+                continue
             rate, reset_s = measure(env_id, backend, n, args, sync_device)
             cells = int(np.prod(gym.make(env_id).unwrapped.config.grid_shape)) if is_coverage(env_id) else 0
             rows.append(dict(env_id=env_id, backend=backend, n=n, env_steps_per_s=rate,
@@ -194,10 +248,16 @@ def main(argv=None):
     print(f"stream bandwidth at the end: copy {again['copy'] / 1e9:.3g} GB/s, add {again['add'] / 1e9:.3g} GB/s; "
           f"bound {bound / 1e9:.3g} GB/s")
     for r in rows:
-        nbytes = step_bytes(r["env_id"], r["backend"]) if r["backend"] != "torch" or not use_cuda else 0
+        nbytes = step_bytes(r["env_id"], r["backend"]) if r["backend"] not in ("torch", PEER) or not use_cuda else 0
+        nbytes = 0 if r["backend"] == PEER else nbytes
         r["bytes_per_step"] = nbytes
         r["x_bound"] = r["env_steps_per_s"] * nbytes / bound if nbytes else float("nan")
 
+    peer_rate = {r["n"]: r["env_steps_per_s"] for r in rows if r["backend"] == PEER}
+    if peer_rate:
+        print(f"\n{PEER} (C++/OpenMP, 4 agents, 32 x 32, global communication)")
+        for n, v in peer_rate.items():
+            print(f"{'BatchedGridEnv':<18}{n:>7}{v:>14.4g}")
     for env_id in args.ids:
         part = [r for r in rows if r["env_id"] == env_id]
         if not part:
@@ -205,16 +265,18 @@ def main(argv=None):
         single = next((r["env_steps_per_s"] for r in part if r["backend"] == "single"), None)
         sync = {r["n"]: r["env_steps_per_s"] for r in part if r["backend"] == "sync"}
         print(f"\n{env_id}")
+        with_peer = bool(peer_rate) and is_team(env_id)
         print(f"{'backend':<18}{'N':>7}{'env-steps/s':>14}{'cell-upd/s':>12}{'x sync':>9}{'x single':>10}{'reset ms':>10}"
-              f"{'x bound':>9}")
+              f"{'x bound':>9}" + (f"{'x peer':>9}" if with_peer else ""))
         for r in part:
             xs = r["env_steps_per_s"] / sync[r["n"]] if r["n"] in sync and r["backend"] != "single" else float("nan")
             x1 = r["env_steps_per_s"] / single if single else float("nan")
             r["x_sync"], r["x_single"] = xs, x1
             label = LABELS[r["backend"]] if is_coverage(env_id) or r["backend"] != "numpy" else "native numpy f64"
             label += f" ({args.device})" if r["backend"] == "torch" and args.device != "cpu" else ""
+            r["x_peer"] = r["env_steps_per_s"] / peer_rate[r["n"]] if with_peer and r["n"] in peer_rate and r["backend"] != "single" else float("nan")
             print(f"{label:<18}{r['n']:>7}{r['env_steps_per_s']:>14.4g}{r['cell_updates_per_s']:>12.3g}{xs:>9.2f}{x1:>10.2f}{r['reset_ms']:>10.1f}"
-                  f"{r['x_bound']:>9.3f}")
+                  f"{r['x_bound']:>9.3f}" + (f"{r['x_peer']:>9.2f}" if with_peer else ""))
         native = [r for r in part if r["backend"] in ("numpy", "numpy64", "torch")]
         at64 = [r for r in native if r["n"] == 64 and 64 in sync]
         if at64:
@@ -235,7 +297,7 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["env_id", "backend", "n", "env_steps_per_s", "cell_updates_per_s", "x_sync", "x_single", "reset_ms",
-                                          "bytes_per_step", "x_bound"])
+                                          "bytes_per_step", "x_bound", "x_peer"])
         w.writeheader()
         w.writerows({k: r.get(k) for k in w.fieldnames} for r in rows)
     print(f"wrote {out}")
