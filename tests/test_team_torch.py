@@ -1,6 +1,6 @@
-"""The team envs on the torch backend (``gym.make_vec(team_id, N, device=...)``): the same coverage model,
-equal to the numpy backend to float rounding over episodes with autoresets, for every sharing rule,
-observation type and per-robot setting."""
+"""The coverage envs on the torch backend (``gym.make_vec(env_id, N, device=...)``), teams and fields
+included: the same coverage model, equal to the numpy backend to float rounding over episodes with
+autoresets, for every sharing rule, observation type, per-robot setting and field truth."""
 
 from __future__ import annotations
 
@@ -18,6 +18,13 @@ CASES = [
     ("ClarityCoverageTeamDecay-v0", {"obs_type": "ego", "sharing": "range"}),
     ("ClarityCoverageTeam-v0", {"max_speed": (0.5, 0.3, 0.4, 0.2), "R": (0.5, 0.2, 0.5, 1.0)}),
     ("ClarityCoverageTeam-v0", {"n_robots": 1}),
+    ("ClarityFieldDecay-v0", {}),
+    ("ClarityCoverage-v0", {"field": "brownian"}),
+    ("ClarityCoverage-v0", {"field": "stgp", "correlation": "gp"}),
+    ("ClarityCoverage-v0", {"field": "data", "field_kwargs": {"data": np.random.default_rng(1).normal(size=(40, 8, 8)),
+                                                              "data_dt": 1.0}}),
+    ("ClarityCoverageTeamDecay-v0", {"field": "brownian", "obs_keys": ("decay", "estimate")}),
+    ("ClarityCoverageTeam-v0", {"field": "stgp", "obs_keys": ("estimate",)}),
 ]
 
 
@@ -57,12 +64,6 @@ def test_torch_team_equals_numpy_to_float_rounding(env_id, kwargs):
                 np.testing.assert_allclose(va, np.asarray(vb), rtol=1e-9, atol=1e-12, err_msg=k)
         ends += int(ra[3].sum())
     assert ends >= 3
-
-
-def test_a_team_field_stays_on_numpy():
-    with pytest.raises(ValueError, match="field.*numpy"):
-        gym.make_vec("ClarityCoverageTeamDecay-v0", num_envs=2, vectorization_mode="vector_entry_point", device="cpu",
-                     field="brownian")
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -10,12 +10,19 @@ with ``gamma > 0`` updates the estimate with gain ``K = g (P + a) / (1 + g (P + 
 (:func:`~clarity_gym.field.kalman.estimate_step`).
 ``m(t + dt/2)`` is the truth's middle of the step (``m_mid`` of its ``advance``, or the mean of the step's
 ends with the variance ``mid_var`` about it drawn as part of the measurement noise).
+
+On a torch model (``device=``) the field's arrays live in the state as tensors on the device like every
+other part, and the field's equations run once, in numpy: :meth:`FieldPart.step` and
+:meth:`FieldPart.reset_state` take the tensors to the host and give their results back on the device.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from ..._backend import to_numpy
 from ...clarity import variance_from_clarity
 from ...field.kalman import estimate_step, measure, split_parameters
 from ...field.noise import seed_streams, stream_bytes
@@ -93,6 +100,21 @@ class FieldPart:
         if S is not None:
             S[rows] = self.filter.prior(float(cfg.q0), len(rows))[1]
 
+    def on_device(self, arrays: dict) -> dict:
+        """``arrays`` (numpy, ``None`` kept) as the model's tensors: on its device, float maps in its dtype."""
+        dev = self.model.device
+        if dev is None:
+            return arrays
+        import torch
+
+        def one(a):
+            if a is None:
+                return None
+            t = torch.from_numpy(np.ascontiguousarray(a))
+            return t.to(device=dev, dtype=self.model.dtype if t.is_floating_point() and a.ndim > 1 else None)
+
+        return {k: one(v) for k, v in arrays.items()}
+
     def step(self, state, sensed, Q, rngs) -> dict:
         """The state's field after the step, ``{"m", "mu", "S", "q", "streams"}``: the truth advanced (from
         the rows' ``streams``), the estimate updated from measurements of the cells the robots sensed
@@ -101,6 +123,20 @@ class FieldPart:
         or the correlated filter's marginal clarity."""
         if rngs is None:
             raise ValueError("a field draws measurement noise: step(state, action, rngs) needs rngs")
+        if self.model.device is not None:  # the one numpy implementation, on the host
+            host = dataclasses.replace(state, **{k: _host(getattr(state, k)) for k in _HOST_KEYS})
+            win = tuple(_host(w) for w in sensed.win) if sensed.win is not None else None
+            cells = tuple(_host(c) for c in sensed.cells) if sensed.cells is not None else None
+            seen = dataclasses.replace(sensed, q=_host(sensed.q), win=win, gamma=_host(sensed.gamma), cells=cells)
+            out = self._step_host(host, seen, _host(Q), rngs)
+            same_q = out["q"] is seen.q  # independent cells: the sensed maps as they are
+            out = self.on_device(out)
+            if same_q:
+                out["q"] = sensed.q
+            return out
+        return self._step_host(state, sensed, Q, rngs)
+
+    def _step_host(self, state, sensed, Q, rngs) -> dict:
         if sensed.cells is not None:
             out = self.step_cells(state, sensed.q, *sensed.cells, Q, rngs)
         else:
@@ -177,6 +213,15 @@ class FieldPart:
         return m_end, mu, None, q_new, streams
 
 
+#: The state's arrays the field reads.
+_HOST_KEYS = ("q", "step", "m", "mu", "t0", "m_scale", "S", "streams")
+
+
+def _host(a):
+    """A tensor as numpy (a slice, number or ``None`` as it is)."""
+    return a if a is None or isinstance(a, (slice, int, float, np.ndarray)) else to_numpy(a)
+
+
 class _Midpoint:
     """``(m + m_end) / 2``, evaluated only where indexed."""
 
@@ -212,7 +257,11 @@ def _flat_window(grid, win, gamma):
 
 
 def rmse(m, mu):
-    """Root-mean-square error of the estimate over the cells of each map ``(B, nx, ny)``."""
+    """Root-mean-square error of the estimate over the cells of each map ``(B, nx, ny)`` (float64; numpy
+    arrays or torch tensors)."""
+    if not isinstance(m, np.ndarray):
+        d = (m - mu).reshape(len(m), -1).double()
+        return (d * d).sum(1).div_(d.shape[1]).sqrt_()
     d = np.subtract(m, mu).reshape(len(m), -1)
     np.square(d, out=d)
     return np.sqrt(d.sum(1, dtype=np.float64) / d.shape[1])  # row by row: a batch row equals its single env bitwise

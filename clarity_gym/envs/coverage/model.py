@@ -81,8 +81,6 @@ class CoverageModel(OnDevice):
         self.state_low, self.state_high = self._state_bounds()
         self._pos_low, self._pos_high = self.grid.low, self.grid.high
         self._cells = self.grid.shape[0] * self.grid.shape[1]
-        if config.field is not None and self.device is not None:
-            raise ValueError(f"config key 'field' {config.field!r} runs on the numpy backend: use device=None, got device={device!r}")
         self.field = None if config.field is None else FieldPart(self)
         self.battery = Battery(self) if has_battery(config) else None
         #: The config's decay: a float, a (1, nx, ny) map on the model's backend, or None (drawn per episode).
@@ -216,7 +214,10 @@ class CoverageModel(OnDevice):
         deficit = _mean_deficit(self.sensing.team_map(q), q_target)
         deficit = deficit if self.device is None else deficit.double()
         if S is not None:
-            q[...] = self.field.filter.clarity(S)
+            clarity = self.field.filter.clarity(S)
+            q[...] = clarity if self.device is None else self.xp.as_tensor(clarity, dtype=self.dtype, device=self.device)
+        if field and self.device is not None:  # the field's arrays on the device, as every other part's
+            m, mu, t0, scale, S, streams = self.field.on_device(dict(m=m, mu=mu, t0=t0, scale=scale, S=S, streams=streams)).values()
         battery = self.battery.reset(B) if self.battery is not None else (None,) * 4
         return CoverageState(x, q, q_target, steps, deficit, collisions, Q, m, mu, t0, scale, S, streams, *battery)
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..._backend import OnDevice
+from ..._backend import OnDevice, to_numpy
 from ...clarity import clarity_decay
 from ...grid import _take, fuse_clarity_map, update_clarity_map, window_axes
 
@@ -268,17 +268,19 @@ class Sensing:
     def _measured_cells(self, sensing, seen):
         """``(rows, idx, gamma)``: every cell of the robots' sensing windows on the shared maps, once, in
         row then cell order (team, flat cell index ``ix * ny + iy``), with its fused rate (0 where no
-        footprint reaches). One robot's cells are its window in the order ``update_clarity_map`` reads it."""
+        footprint reaches). One robot's cells are its window in the order ``update_clarity_map`` reads it.
+        numpy arrays (from tensors too: the field's equations run in numpy)."""
         nx, ny = self.grid.shape
         windows = []
         for xk, sensor, rows in sensing:
+            xk, rows = to_numpy(xk), to_numpy(rows)
             if len(xk):
                 r, c, _ = window_axes(self.grid, sensor.reach, xk[:, :2])
                 windows.append(((rows[:, None, None] * nx + r[:, :, None]) * ny + c[:, None, :]).ravel())
         flat = np.unique(np.concatenate(windows))
         gamma = np.zeros(len(flat))
         for _, idx, _, total in seen:  # every seen cell lies in its robot's window
-            gamma[np.searchsorted(flat, idx)] = total
+            gamma[np.searchsorted(flat, to_numpy(idx))] = to_numpy(total)
         return flat // self._cells, flat % self._cells, gamma
 
 
