@@ -276,7 +276,7 @@ def main(argv=None):
             r["x_sync"], r["x_single"] = xs, x1
             label = LABELS[r["backend"]] if is_coverage(env_id) or r["backend"] != "numpy" else "native numpy f64"
             label += f" ({args.device})" if r["backend"] == "torch" and args.device != "cpu" else ""
-            r["x_peer"] = r["env_steps_per_s"] / peer_rate[r["n"]] if with_peer and r["n"] in peer_rate and r["backend"] != "single" else float("nan")
+            r["x_peer"] = r["env_steps_per_s"] / peer_rate[r["n"]] if with_peer and r["n"] in peer_rate and r["backend"] in ("numpy", "numpy64", "torch") else float("nan")
             print(f"{label:<18}{r['n']:>7}{r['env_steps_per_s']:>14.4g}{r['cell_updates_per_s']:>12.3g}{xs:>9.2f}{x1:>10.2f}{r['reset_ms']:>10.1f}"
                   f"{r['x_bound']:>9.3f}" + (f"{r['x_peer']:>9.2f}" if with_peer else ""))
         native = [r for r in part if r["backend"] in ("numpy", "numpy64", "torch")]
