@@ -212,6 +212,19 @@ def test_dagger_records_the_experts_costs_and_checks_regret_weight(tmp_path):
         DaggerSettings.from_dict({"regret_weight": -1, "base": "team-lloyd", "choices": 10})
 
 
+def test_the_packaged_dagger_table_fits_its_expert():
+    """hyperparams.toml's [dagger] table loads, and its expert scores as many candidates as the net chooses
+    among (what ``regret_weight`` needs)."""
+    from clarity_gym.imitation import load_dagger_settings
+
+    s = load_dagger_settings(ENV)
+    env, obs = _obs(2, seed=6)
+    expert = make_policy(s.expert, env)
+    if s.regret_weight:
+        expert.act(obs, expert.initial_state(2))
+        assert expert.candidate_costs.shape[-1] == s.choices
+
+
 @pytest.mark.parametrize("weight, wanted", [(0.0, 0), (30.0, 3)])
 def test_regret_weight_steers_the_choice_to_the_experts_cheapest(weight, wanted):
     """The expert's move is candidate 0 but its scores make candidate 3 far cheaper: cross-entropy alone
