@@ -117,8 +117,22 @@ def measure(env_id, backend, n, args, sync_device):
         import torch
 
         actions = [torch.as_tensor(a, device=args.device) for a in actions]
-    step = env.step
-    for a in actions[:3]:  # warm-up
+    if backend == "single":
+        def step(a):
+            out = env.step(a)
+            if out[2] or out[3]:
+                env.reset()
+    else:
+        step = env.step
+    best = best_rate(step, actions, batch, args, sync_device)
+    env.close()
+    return best, reset_s
+
+
+def best_rate(step, actions, batch, args, sync_device=lambda: None) -> float:
+    """Env-steps/s of ``step`` over the ``actions`` in turn (``batch`` envs a call), after three warm-up
+    calls: the best of ``args.repeats`` timings of at least ``args.seconds`` each."""
+    for a in actions[:3]:
         step(a)
     sync_device()
     best = 0.0
@@ -126,17 +140,14 @@ def measure(env_id, backend, n, args, sync_device):
         k, t0 = 0, time.perf_counter()
         while True:
             for a in actions:
-                out = step(a)
-                if backend == "single" and (out[2] or out[3]):
-                    env.reset()
+                step(a)
             k += len(actions)
             sync_device()
             dt = time.perf_counter() - t0
             if dt >= args.seconds:
                 break
         best = max(best, k * batch / dt)
-    env.close()
-    return best, reset_s
+    return best
 
 
 PEER = "multi-agent-coverage"
@@ -159,20 +170,7 @@ def measure_peer(n, args):
     reset_s = time.perf_counter() - t0
     rng = np.random.default_rng(0)
     actions = [rng.uniform(-1, 1, (n, 4, 2)).astype(np.float32) for _ in range(8)]
-    for a in actions[:3]:
-        env.step(a)
-    best = 0.0
-    for _ in range(args.repeats):
-        k, t0 = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                env.step(a)
-            k += len(actions)
-            dt = time.perf_counter() - t0
-            if dt >= args.seconds:
-                break
-        best = max(best, k * n / dt)
-    return best, reset_s
+    return best_rate(env.step, actions, n, args), reset_s
 
 
 def is_team(env_id):
@@ -250,8 +248,8 @@ def main(argv=None):
     print(f"stream bandwidth at the end: copy {again['copy'] / 1e9:.3g} GB/s, add {again['add'] / 1e9:.3g} GB/s; "
           f"bound {bound / 1e9:.3g} GB/s")
     for r in rows:
-        nbytes = step_bytes(r["env_id"], r["backend"]) if r["backend"] not in ("torch", PEER) or not use_cuda else 0
-        nbytes = 0 if r["backend"] == PEER else nbytes
+        on_gpu = r["backend"] == "torch" and use_cuda
+        nbytes = 0 if r["backend"] == PEER or on_gpu else step_bytes(r["env_id"], r["backend"])
         r["bytes_per_step"] = nbytes
         r["x_bound"] = r["env_steps_per_s"] * nbytes / bound if nbytes else float("nan")
 
