@@ -12,8 +12,9 @@ with ``gamma > 0`` updates the estimate with gain ``K = g (P + a) / (1 + g (P + 
 ends with the variance ``mid_var`` about it drawn as part of the measurement noise).
 
 On a torch model (``device=``) the field's arrays live in the state as tensors on the device like every
-other part, and the field's equations run once, in numpy: :meth:`FieldPart.step` and
-:meth:`FieldPart.reset_state` take the tensors to the host and give their results back on the device.
+other part, and the field's equations run once, in numpy: :meth:`FieldPart.step` takes the tensors it reads
+to the host and gives its results back on the device (:meth:`FieldPart.on_device`, which the model's reset
+also uses for the rows :meth:`FieldPart.reset_rows` fills).
 """
 
 from __future__ import annotations
