@@ -81,13 +81,10 @@ class TeamNetPolicy(Policy):
                               f"{', '.join(diff)}", ModelTaskWarning, stacklevel=4)
 
     def act(self, observation, state, deterministic: bool = True):
-        from clarity_gym.team_net import net_actions
+        from clarity_gym.team_net import net_actions, net_inputs
 
-        f = self.features(observation)
+        f, state = net_inputs(self.features, self.base, observation, state)
         B = len(f["position"]) // self.features.n_robots
-        if self.base is not None:
-            a, state = self.base.act(observation, state)
-            f["base"] = np.asarray(a, dtype=np.float32).reshape(len(f["position"]), -1)
         return net_actions(self.net, f).reshape(B, self.features.n_robots, -1).astype(np.float32), state
 
 

@@ -324,13 +324,15 @@ def fuse_clarity_map(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, r
         out.reshape(-1).index_copy_(0, at, new)  # a cell seen twice gets the same value twice
     if not return_seen:
         return out
-    result, values, start = [], [], 0
-    for k, idx, g in seen:
-        end = start + len(idx)
-        result.append((k, idx, g, rate[start:end] if rate is not None else g))
-        values.append((q_at[start:end], new[start:end]))
-        start = end
-    return (out, result, values) if return_values else (out, result)
+    cuts = _entry_slices(seen)
+    result = [(k, idx, g, rate[c] if rate is not None else g) for (k, idx, g), c in zip(seen, cuts)]
+    return (out, result, [(q_at[c], new[c]) for c in cuts]) if return_values else (out, result)
+
+
+def _entry_slices(seen) -> list[slice]:
+    """Per entry of ``seen`` (its seen cells ``idx`` second), its slice of the entries' cells concatenated."""
+    ends = np.cumsum([len(s[1]) for s in seen], dtype=np.int64)
+    return [slice(int(e - len(s[1])), int(e)) for s, e in zip(seen, ends)]
 
 
 def _seen_robot(pos, W: int):
@@ -380,12 +382,7 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return
         return out
     if not return_values:
         return out, seen
-    values, start = [], 0
-    for s in seen:
-        end = start + len(s[1])
-        values.append((q_at[start:end], new[start:end]))
-        start = end
-    return out, seen, values
+    return out, seen, [(q_at[c], new[c]) for c in _entry_slices(seen)]
 
 
 def _repeats(rows) -> bool:

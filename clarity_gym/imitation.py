@@ -251,19 +251,10 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
                         rounds, interrupted, stopped_by)
 
 
-def _features(feats, base, obs, bst):
-    """``(features, base state)``: the robots' features, with a base policy's actions ``f["base"]``."""
-    f = feats(obs)
-    if base is not None:
-        a, bst = base.act(obs, bst)
-        f["base"] = np.asarray(a, dtype=np.float32).reshape(len(f["position"]), -1)
-    return f, bst
-
-
 def _collect(env, seeds, expert, base, net, feats, beta, rng, n_steps, tick, costs: int = 0) -> dict:
     """One round's episodes: every visited robot state's features and the expert's action for it (with
     ``costs``, also its ``costs`` of that many candidates)."""
-    from .team_net import net_actions
+    from .team_net import net_actions, net_inputs
 
     obs, _ = env.reset(seed=seeds)
     B = len(seeds)
@@ -273,7 +264,7 @@ def _collect(env, seeds, expert, base, net, feats, beta, rng, n_steps, tick, cos
     for _ in range(n_steps):
         a_exp, est = expert.act(obs, est)
         a_exp = np.asarray(a_exp, dtype=np.float32)
-        f, bst = _features(feats, base, obs, bst)
+        f, bst = net_inputs(feats, base, obs, bst)
         row = _flatten(f, a_exp)
         if costs:
             c = np.asarray(expert.candidate_costs, dtype=np.float32)
@@ -335,14 +326,14 @@ def _fit(net, opt, data, settings, rng) -> list[float]:
 
 def _validate(env, net, base, feats, settings, n_steps, tick) -> float:
     """The network's mean time-averaged ``mean_deficit`` over the validation seeds."""
-    from .team_net import net_actions
+    from .team_net import net_actions, net_inputs
 
     seeds = list(range(settings.val_seed_start, settings.val_seed_start + settings.val_seeds))
     obs, _ = env.reset(seed=seeds)
     bst = base.initial_state(len(seeds)) if base is not None else None
     total = 0.0
     for _ in range(n_steps):
-        f, bst = _features(feats, base, obs, bst)
+        f, bst = net_inputs(feats, base, obs, bst)
         a = net_actions(net, f).reshape(len(seeds), feats.n_robots, -1)
         obs, _, _, _, info = env.step(a)
         total = total + np.asarray(info["mean_deficit"], dtype=np.float64)

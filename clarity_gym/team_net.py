@@ -30,7 +30,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["TeamFeatures", "TeamNet", "candidate_moves", "heading_moves", "load_team_net", "net_actions", "save_team_net",
+__all__ = ["TeamFeatures", "TeamNet", "candidate_moves", "heading_moves", "load_team_net", "net_actions", "net_inputs", "save_team_net",
            "MAX_NEIGHBOURS"]
 
 _FORMAT = "clarity_gym.team_net"
@@ -103,8 +103,9 @@ class TeamFeatures:
         """Offsets, distances and mask of each robot's ``K`` nearest neighbours, and ``near (B, N, N)``:
         robot ``j`` is a neighbour of robot ``i`` (not itself; within ``comm_radius`` if ranged)."""
         B, N, _ = p.shape
-        rel = (p[:, None, :, :] - p[:, :, None, :]) * self._scale  # (B, N, N, 2): j relative to i
-        d_phys = np.sqrt(((p[:, None, :, :] - p[:, :, None, :]) ** 2).sum(-1))
+        diff = p[:, None, :, :] - p[:, :, None, :]  # (B, N, N, 2): j relative to i
+        rel = diff * self._scale
+        d_phys = np.sqrt((diff**2).sum(-1))
         near = d_phys <= self.radius
         near[:, np.arange(N), np.arange(N)] = False
         d_sort = np.where(near, d_phys, np.inf)
@@ -205,6 +206,17 @@ def candidate_moves(base, choices: int) -> np.ndarray:
 
 #: The inputs of :class:`TeamNet`, in order (``base``: a residual net's base actions ``(M, 2)``).
 INPUTS = ("glob", "local", "position", "others", "mask", "base")
+
+
+def net_inputs(features: TeamFeatures, base, observation, state):
+    """``(inputs, base state)``: :class:`TeamFeatures` of a batched team ``observation``, with a residual
+    net's base policy's actions for every robot as ``inputs["base"]`` ``(M, 2)`` (``base`` a team policy
+    object acting from ``state``, or ``None``)."""
+    f = features(observation)
+    if base is not None:
+        a, state = base.act(observation, state)
+        f["base"] = np.asarray(a, dtype=np.float32).reshape(len(f["position"]), -1)
+    return f, state
 
 
 def net_actions(net, features: dict):
