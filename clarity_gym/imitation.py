@@ -33,7 +33,7 @@ import numpy as np
 from ._progress import bars_shown
 from ._signals import held_signals, sigterm_as_ctrl_c
 
-__all__ = ["DaggerSettings", "load_dagger_settings", "train_dagger", "TRAIN_SEED_START"]
+__all__ = ["DaggerSettings", "check_expert", "load_dagger_settings", "train_dagger", "TRAIN_SEED_START"]
 
 #: First training episode seed (validation: ``val_seed_start``; the test split is seeds 0..199).
 TRAIN_SEED_START = 1_000_000
@@ -168,9 +168,7 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
     torch.manual_seed(seed)
     if (base is None) != (settings.base is None):
         raise ValueError("a residual team net needs both its base policy object and the spec settings.base")
-    if settings.regret_weight and not hasattr(expert, "candidate_costs"):
-        raise ValueError(f"regret_weight needs an expert that scores its candidates (candidate_costs), "
-                         f"got a {type(expert).__name__}")
+    check_expert(env_id, expert, settings, env_kwargs)
     net = TeamNet(n_position=feats.n_position, width=settings.width, token=settings.token,
                   neighbours=settings.neighbours, residual=int(base is not None), choices=settings.choices)
     if resume and record.is_file():
@@ -251,6 +249,33 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
                         rounds, interrupted, stopped_by)
 
 
+def check_expert(env_id: str, expert, settings: DaggerSettings, env_kwargs: dict | None = None) -> None:
+    """With ``settings.regret_weight``: that ``expert`` scores as many candidates as the net chooses among
+    (``candidate_costs`` of shape ``(B, N, choices)`` after one ``act`` on a reset team of ``env_id``);
+    ``ValueError`` otherwise. Nothing to check without."""
+    if not settings.regret_weight:
+        return
+    if not hasattr(expert, "candidate_costs"):
+        raise ValueError(f"regret_weight needs an expert that scores its candidates (candidate_costs), "
+                         f"got a {type(expert).__name__}")
+    import gymnasium as gym
+
+    env = gym.make_vec(env_id, num_envs=1, **dict(env_kwargs or {}))
+    obs, _ = env.reset(seed=0)
+    a, _ = expert.act(obs, expert.initial_state(1))
+    env.close()
+    _expert_costs(expert, np.shape(a)[:2], settings.choices)
+
+
+def _expert_costs(expert, teams_robots, choices: int) -> np.ndarray:
+    """The expert's last ``candidate_costs`` as ``(B * N, choices)`` float32; ``ValueError`` for another shape."""
+    c = np.asarray(expert.candidate_costs, dtype=np.float32)
+    if c.shape != (*teams_robots, choices):
+        raise ValueError(f"the expert scored candidates of shape {c.shape}; the net chooses among {choices} "
+                         f"(give the expert choices - 2 headings)")
+    return c.reshape(-1, choices)
+
+
 def _collect(env, seeds, expert, base, net, feats, beta, rng, n_steps, tick, costs: int = 0) -> dict:
     """One round's episodes: every visited robot state's features and the expert's action for it (with
     ``costs``, also its ``costs`` of that many candidates)."""
@@ -267,11 +292,7 @@ def _collect(env, seeds, expert, base, net, feats, beta, rng, n_steps, tick, cos
         f, bst = net_inputs(feats, base, obs, bst)
         row = _flatten(f, a_exp)
         if costs:
-            c = np.asarray(expert.candidate_costs, dtype=np.float32)
-            if c.shape != (*a_exp.shape[:2], costs):
-                raise ValueError(f"the expert scored candidates of shape {c.shape}; the net chooses among {costs} "
-                                 f"(give the expert choices - 2 headings)")
-            row["costs"] = c.reshape(-1, costs)
+            row["costs"] = _expert_costs(expert, a_exp.shape[:2], costs)
         parts.append(row)
         a = a_exp
         if beta < 1.0:  # the network flies the teams the expert does not

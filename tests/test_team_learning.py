@@ -278,6 +278,8 @@ def test_dagger_stopped_keeps_the_finished_rounds(tmp_path, monkeypatch):
     (["--set", "beta0=2"], "beta0"),
     (["--set", "expert=team-rollout:horizon=0"], "horizon"),
     (["--env", "ClarityCoverageDecay-v0"], "team env"),
+    (["--set", "expert=team-lloyd"], "candidate_costs"),  # the table's regret_weight needs a scoring expert
+    (["--set", "expert=team-rollout:headings=6"], "headings"),  # 6 + 2 candidates, the net chooses among 10
 ])
 def test_train_dagger_command_line_errors(tmp_path, args, word):
     cmd = [sys.executable, "-m", "clarity_gym", "train", "--algo", "dagger", "--env", ENV, "--out", str(tmp_path / "o"), *args]

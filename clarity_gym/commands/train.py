@@ -134,7 +134,7 @@ def _dagger(args, out: Path) -> int:
     from agents import make_policy
     from agents.options import parse_assignments
     from clarity_gym._signals import EXIT_STATUS, stop_message
-    from clarity_gym.imitation import load_dagger_settings, train_dagger
+    from clarity_gym.imitation import check_expert, load_dagger_settings, train_dagger
 
     from . import check_at_least, check_env_id, check_out_dir, fail
 
@@ -153,6 +153,7 @@ def _dagger(args, out: Path) -> int:
         expert = make_policy(settings.expert, env)
         base = None if settings.base is None else make_policy(settings.base, env)
         env.close()
+        check_expert(args.env, expert, settings, env_kwargs)
         check_out_dir(out)
         if args.save_to is not None:
             check_out_dir(args.save_to.parent, "--save-to's folder")
