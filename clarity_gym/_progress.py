@@ -6,10 +6,24 @@ from __future__ import annotations
 import contextlib
 import os
 
-__all__ = ["NO_PROGRESS", "bars_shown", "no_progress"]
+__all__ = ["NO_PROGRESS", "bars_shown", "no_progress", "progress_bar"]
 
 #: Environment variable that hides every bar when set to ``1`` (inherited by worker processes).
 NO_PROGRESS = "CLARITY_GYM_NO_PROGRESS"
+
+
+_BAR = None
+
+
+def progress_bar(*args, **kwargs):
+    """A ``tqdm.auto`` bar (same arguments) without tqdm's monitor thread, whose exit hook joins it and
+    can wait forever at interpreter shutdown (a command stopped by Ctrl-C or SIGTERM must exit)."""
+    global _BAR
+    if _BAR is None:
+        from tqdm.auto import tqdm
+
+        _BAR = type("ProgressBar", (tqdm,), {"monitor_interval": 0})
+    return _BAR(*args, **kwargs)
 
 
 def bars_shown(asked: bool = True) -> bool:

@@ -187,7 +187,7 @@ def record_dataset(
     (``"running"``, ``"finished"``, ``"stopped"``, ``"failed"``: an error ended it) and ``metadata``.
     """
     import gymnasium as gym
-    from tqdm.auto import tqdm
+    from ._progress import progress_bar
 
     import clarity_gym
     from clarity_gym._progress import bars_shown
@@ -219,7 +219,7 @@ def record_dataset(
         }
         horizon = env.spec.max_episode_steps or getattr(getattr(env.unwrapped, "config", None), "n_steps", None)
         per_run = min(x for x in (max_steps, horizon) if x) if (max_steps or horizon) else None
-        bar = tqdm(total=per_run * len(labels) * len(seeds) if per_run else None, unit="step",
+        bar = progress_bar(total=per_run * len(labels) * len(seeds) if per_run else None, unit="step",
                    disable=not bars_shown(progress), dynamic_ncols=True)
         dataset = None
 

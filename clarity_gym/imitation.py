@@ -147,7 +147,7 @@ def train_dagger(env_id: str, expert, out, settings: DaggerSettings, *, env_kwar
 def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume, progress) -> DaggerResult:
     import gymnasium as gym
     import torch
-    from tqdm.auto import tqdm
+    from ._progress import progress_bar
 
     from .team_net import TeamFeatures, TeamNet, load_team_net, save_team_net
 
@@ -203,7 +203,7 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
     rng = np.random.default_rng(seed)
     start = len(state["rounds"])
     total = (settings.rounds - start) * n_steps * 2
-    bar = tqdm(total=total, unit="step", dynamic_ncols=True, disable=not bars_shown(progress), desc="dagger")
+    bar = progress_bar(total=total, unit="step", dynamic_ncols=True, disable=not bars_shown(progress), desc="dagger")
     interrupted, stopped_by = False, None
     train_env = gym.make_vec(env_id, num_envs=settings.n_envs, **env_kwargs)
     val_env = gym.make_vec(env_id, num_envs=settings.val_seeds, **env_kwargs)

@@ -111,13 +111,13 @@ def whole_units(steps: int, unit: int) -> int:
 
 def _progress_callback(total: int, disable: bool):
     from stable_baselines3.common.callbacks import BaseCallback
-    from tqdm.auto import tqdm
+    from ._progress import progress_bar
 
     class TqdmCallback(BaseCallback):
         """tqdm bar over env steps, showing the recent mean episode return."""
 
         def _on_training_start(self):
-            self.bar = tqdm(total=total, unit="step", dynamic_ncols=True, disable=disable)
+            self.bar = progress_bar(total=total, unit="step", dynamic_ncols=True, disable=disable)
             self.returns = []
 
         def _on_step(self):

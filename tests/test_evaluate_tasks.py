@@ -98,3 +98,20 @@ def test_no_progress_hides_the_hjb_solve_bar(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert any(cache.rglob("*")), "the solve should not have come from a cache"
     assert "HJB solve" not in err and "%|" not in err
+
+
+def test_progress_bars_start_no_monitor_thread():
+    """tqdm's monitor thread has an exit hook that joins it (a stopped command could hang at exit): our
+    bars count and draw without it, shown or hidden."""
+    import io
+    import threading
+
+    from clarity_gym._progress import progress_bar
+
+    before = {t.ident for t in threading.enumerate()}
+    sink = io.StringIO()
+    with progress_bar(total=3, file=sink, mininterval=0) as bar:
+        bar.update(3)
+    assert bar.n == 3 and "3/3" in sink.getvalue()
+    assert list(progress_bar(range(4), disable=True)) == [0, 1, 2, 3]
+    assert {t.ident for t in threading.enumerate()} == before

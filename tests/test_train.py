@@ -252,7 +252,7 @@ def test_sigterm_stops_training_like_ctrl_c_and_saves(tmp_path):
     cmd = [sys.executable, "-m", "clarity_gym", "train", "--steps", "100000000", "--out", str(out), "--no-progress",
            "--checkpoint-every", "1024", "--set", "n_envs=8", "n_steps=128", "batch_size=256", "n_epochs=1",
            "policy_kwargs={'net_arch': [16]}"]
-    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg"}
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg", "PYTHONFAULTHANDLER": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             cwd=Path(__file__).resolve().parents[1])
     try:
@@ -262,7 +262,11 @@ def test_sigterm_stops_training_like_ctrl_c_and_saves(tmp_path):
             assert time.monotonic() < deadline, "no checkpoint within 180 s"
             time.sleep(0.2)
         os.kill(proc.pid, signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=120)
+        try:
+            stdout, stderr = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:  # hung: SIGABRT makes faulthandler print every thread's stack
+            os.kill(proc.pid, signal.SIGABRT)
+            pytest.fail(f"no exit within 120 s of SIGTERM; the threads:\n{proc.communicate(timeout=60)[1][-6000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -98,7 +98,7 @@ def evaluate(
     More than ``max_runs`` runs (policies x seeds; ``None``: no limit) is a ``ValueError`` before any.
     """
     import gymnasium as gym
-    from tqdm.auto import tqdm
+    from .._progress import progress_bar
 
     import clarity_gym  # noqa: F401  (registers the env ids)
 
@@ -148,10 +148,10 @@ def evaluate(
                     on_run(record)
 
         if executor is not None:
-            bar = tqdm(total=len(labels) * len(seeds), disable=not progress, unit="episode", dynamic_ncols=True)
+            bar = progress_bar(total=len(labels) * len(seeds), disable=not progress, unit="episode", dynamic_ncols=True)
         else:
             total = per_run * len(labels) * len(seeds) if per_run else None
-            bar = tqdm(total=total, disable=not progress, unit="step", dynamic_ncols=True)
+            bar = progress_bar(total=total, disable=not progress, unit="step", dynamic_ncols=True)
         try:
             if vector:
                 _run_chunks(chunks, executor, bar, per_run, finished)

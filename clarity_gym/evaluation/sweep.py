@@ -163,7 +163,7 @@ def run_sweep(spec: SweepSpec, cells: list[Cell], factories: dict[str, Callable]
     ``spec.chunk`` (:func:`~.chunks.run_chunk`, here or through ``executor``), each chunk's rows appended
     as it finishes. ``factories``: policy spec -> factory ``env -> policy``. A tqdm bar counts episodes;
     Ctrl-C stops cleanly (pending tasks cancelled, finished rows kept, ``interrupted`` set)."""
-    from tqdm.auto import tqdm
+    from .._progress import progress_bar
 
     chunks, owner = [], []
     skipped = 0
@@ -176,7 +176,7 @@ def run_sweep(spec: SweepSpec, cells: list[Cell], factories: dict[str, Callable]
             chunks += part
             owner += [cell] * len(part)
     run = SweepRun([], skipped)
-    bar = tqdm(total=sum(len(c.seeds) for c in chunks), disable=not progress, unit="episode", dynamic_ncols=True)
+    bar = progress_bar(total=sum(len(c.seeds) for c in chunks), disable=not progress, unit="episode", dynamic_ncols=True)
     results = run_local(chunks) if executor is None else executor(chunks)
     try:
         for res in results:

@@ -20,9 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
-from .._progress import bars_shown
+from .._progress import bars_shown, progress_bar
 from .problem import path_clarity
 
 __all__ = ["Plan", "beam_plan", "play"]
@@ -91,7 +90,7 @@ def beam_plan(vf, t, x, q, step: float, beam: int = 1000, rate_samples: int | No
 
     X, Qs, T = x0, torch.tensor([q0], dtype=torch.float64), torch.tensor([t0], dtype=torch.float64)
     hist = torch.zeros(1, 0, dtype=torch.long)  # control indices so far, per kept sequence
-    for k in tqdm(range(n_steps), desc="beam plan", unit="step", disable=not bars_shown(progress), leave=False):
+    for k in progress_bar(range(n_steps), desc="beam plan", unit="step", disable=not bars_shown(progress), leave=False):
         B = len(X)
         Xc, Qc, Tc = X.repeat_interleave(n_u, 0), Qs.repeat_interleave(n_u), T.repeat_interleave(n_u)
         Uc = U.repeat(B, 1)

@@ -29,9 +29,8 @@ import warnings
 from dataclasses import asdict, dataclass
 
 import torch
-from tqdm.auto import tqdm
 
-from .._progress import bars_shown
+from .._progress import bars_shown, progress_bar
 from ..clarity import clarity_step
 from ..dynamics import wrap_angle
 from . import cache as _cache
@@ -487,7 +486,7 @@ def _solve(problem, grid, horizon, settings, steps) -> ValueFunction:
     V0 = torch.linspace(0.0, 1.0, n_q, dtype=dtype, device=device).expand(n_x, n_q).contiguous()  # eq. HJB_bc
     levels = {0: _level(V0, corners)}
     snaps = _Snapshots(V0, max(1, int(round(settings.snapshot_dt / dt))), n_steps, len(order))
-    for k in tqdm(range(1, n_steps + 1), desc="HJB solve", unit="step", disable=not bars_shown(settings.progress), leave=False):
+    for k in progress_bar(range(1, n_steps + 1), desc="HJB solve", unit="step", disable=not bars_shown(settings.progress), leave=False):
         tau = taus[k]
         parts = _backward_step(groups, levels, k, tau, dt, last_hold, n_x, n_q)
         keep = snaps.due(k)
