@@ -183,3 +183,16 @@ def test_a_policy_on_the_wrong_task_is_one_short_line(tmp_path, capsys, env_id, 
     out = ["--out", str(tmp_path / "o"), "--no-progress", "--seeds", "1", "--steps", "2"]
     line = _fails(capsys, ["evaluate", "--env", env_id, "--policies", spec, *out], spec.partition(":")[0])
     assert len(line) < 250 and "Config(" not in line, line
+
+
+def test_a_refused_command_leaves_no_out_folder(tmp_path, capsys, no_episodes):
+    """--out is checked, not made, until every check has passed: a later bad option leaves nothing behind."""
+    out = tmp_path / "new" / "run"
+    _fails(capsys, ["demo", "--out", str(out), "--fps", "0"], "--fps")
+    _fails(capsys, ["demo", "--out", str(out), "--record", str(tmp_path / "x.txt")], "--record")
+    _fails(capsys, ["demo", "--out", str(out), "--policy", "nosuch"], "nosuch")
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    _fails(capsys, ["train", "--algo", "dagger", "--env", "ClarityCoverageTeamDecay-v0", "--out", str(out),
+                    "--save-to", str(afile / "m.safetensors"), "--no-progress"], "--save-to")
+    assert not (tmp_path / "new").exists()

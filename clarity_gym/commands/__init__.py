@@ -56,17 +56,33 @@ def policy_specs(text: str) -> list[str]:
 
 
 def check_out_dir(path: Path, flag: str = "--out") -> Path:
-    """Create the output folder ``path`` and check that a file can be written in it; ``ValueError`` naming
-    ``flag`` and the path otherwise (an existing file, a read-only folder, ...)."""
+    """Check that ``path`` is a folder a file can be written in, or can be made one (its nearest existing
+    parent is such a folder); ``ValueError`` naming ``flag`` and the path otherwise (an existing file, a
+    read-only folder, ...). Creates nothing: :func:`make_out_dir` makes the folder once every check passed."""
     import tempfile
 
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{flag} {str(path)!r} is a file, not a folder")
+    base = path
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise ValueError(f"{flag} {str(path)!r} cannot be made: {str(base)!r} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=base):
+            pass
+    except OSError as e:
+        raise ValueError(f"{flag} {str(path)!r} is not a writable folder: {e.strerror or e}") from None
+    return path
+
+
+def make_out_dir(path: Path, flag: str = "--out") -> Path:
+    """Make the folder ``path`` (checked by :func:`check_out_dir`) with its parents; ``ValueError`` naming
+    ``flag`` when that fails."""
+    path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
     except OSError as e:
         raise ValueError(f"{flag} {str(path)!r} is not a writable folder: {e.strerror or e}") from None
     return path

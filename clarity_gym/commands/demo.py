@@ -81,7 +81,7 @@ def run(args) -> int:
     import clarity_gym  # noqa: F401  (registers the env ids)
     from clarity_gym.evaluation import rollout
 
-    from . import check_at_least, check_env_id, check_out_dir, fail
+    from . import check_at_least, check_env_id, check_out_dir, fail, make_out_dir
 
     try:
         check_env_id(args.env)
@@ -100,6 +100,9 @@ def run(args) -> int:
             from agents import make_policy
 
             policy = make_policy(args.policy, env)
+        make_out_dir(out)
+        if args.record is not None:
+            make_out_dir(args.record.parent, "--record's folder")
     except ValueError as e:
         return fail(e)
     frames = [] if args.record is not None else None

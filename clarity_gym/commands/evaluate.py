@@ -127,7 +127,7 @@ def run(args) -> int:
     from clarity_gym.evaluation import CsvWriter, evaluate, write_csv
     from clarity_gym.evaluation.harness import check_runs
 
-    from . import check_at_least, check_env_id, check_out_dir, fail, policy_specs
+    from . import check_at_least, check_env_id, check_out_dir, fail, make_out_dir, policy_specs
 
     try:
         check_env_id(args.env)
@@ -160,6 +160,7 @@ def run(args) -> int:
         stack.enter_context(no_progress(args.no_progress))  # before Ray starts its workers, which inherit it
         try:
             executor = stack.enter_context(ray_executor(args.ray))
+            make_out_dir(out)
         except ValueError as e:
             return fail(e)
         term = stack.enter_context(sigterm_as_ctrl_c(replace=True))  # after Ray, which sets its own

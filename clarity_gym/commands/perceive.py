@@ -78,7 +78,7 @@ def run(args) -> int:
     from agents.options import parse_assignments
 
     from ..oracle import SolverSettings, solve_task
-    from . import check_at_least, check_out_dir, fail
+    from . import check_at_least, check_out_dir, fail, make_out_dir
 
     try:
         check_at_least("--beam", args.beam, 0)
@@ -92,7 +92,7 @@ def run(args) -> int:
         settings = SolverSettings(dt=args.dt, interpolation=args.interpolation, progress=not args.no_progress,
                                   turn_steps=args.turn_steps)
         shape = parse_grid(args.grid)
-        out = check_out_dir(args.out)
+        out = make_out_dir(check_out_dir(args.out))
         t0 = time.perf_counter()
         vf = solve_task(env.unwrapped.config, shape, args.q_points, settings, args.controls_per_axis,
                         cache=not args.no_cache, cache_dir=args.cache_dir)

@@ -60,7 +60,7 @@ def run(args) -> int:
     from clarity_gym.distributed import ray_executor, require_ray
     from clarity_gym.evaluation.sweep import SweepTable, check_size, load_spec, plan_cells, run_sweep, swept_keys
 
-    from . import check_at_least, check_env_id, check_out_dir, fail
+    from . import check_at_least, check_env_id, check_out_dir, fail, make_out_dir
 
     out = args.out or Path("outputs") / "sweep" / args.spec.stem
     try:
@@ -88,6 +88,7 @@ def run(args) -> int:
     with contextlib.ExitStack() as stack:
         try:
             executor = stack.enter_context(ray_executor(args.ray))
+            make_out_dir(out)
         except ValueError as e:
             return fail(e)
         term = stack.enter_context(sigterm_as_ctrl_c(replace=True))  # after Ray, which sets its own

@@ -123,6 +123,7 @@ def run(args) -> int:
 def _save_copy(src: Path, save_to: Path) -> None:
     """``--save-to``: a copy of the policy file ``src`` (suffix ``.safetensors``)."""
     dst = save_to if save_to.suffix == ".safetensors" else save_to.with_suffix(".safetensors")
+    dst.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src, dst)
     print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB, for acting)")
 
@@ -195,12 +196,13 @@ def _tune(args, out: Path, kwargs: dict) -> int:
     """``--tune SPEC``: the search of :func:`clarity_gym.distributed.tune_search`, on Ray."""
     from clarity_gym.distributed import check_tune, connect, tune_search
 
-    from . import check_out_dir, fail
+    from . import check_out_dir, fail, make_out_dir
 
     try:
         spec = check_tune(args.tune, args.env, args.algo, **kwargs)
         check_out_dir(out)
         with connect(spec.address, what="--tune"):
+            make_out_dir(out)
             res = tune_search(args.env, args.algo, spec, out, args.seed, args.steps, kwargs, not args.no_progress)
     except ValueError as e:
         return fail(e)
