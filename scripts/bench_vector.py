@@ -15,8 +15,8 @@ bandwidth / those bytes bounds its env-steps/s; "x bound" is each coverage row's
     python scripts/bench_vector.py --ids ClarityLanding-v0 --n 64
     python scripts/bench_vector.py --ids ClarityCoverage-v0 --device cuda --backends torch --n 1024 16384 65536 262144
 
-The numpy f64 and torch backends exist for the coverage ids only (``ClarityCoverage*`` and
-``ClarityFieldDecay-v0``; the other tasks run in float64 numpy).
+The numpy f64 and torch backends exist for the coverage ids only (``ClarityCoverage*``,
+``ClarityFieldDecay-v0`` and the battery ids ``ClarityPersistent*``; the other tasks run in float64 numpy).
 
 With ``multi-agent-coverage`` installed (a C++/OpenMP batched 4-agent coverage env on a 32 x 32 map; the
 ``bench`` extra), its ``BatchedGridEnv`` runs in the same run at every N beside the team ids (global
@@ -79,12 +79,12 @@ COMMON = ("single", "sync", "numpy")
 
 
 def is_coverage(env_id):
-    """The ids of the coverage model (one robot or a team, with or without a field; no battery)."""
-    return env_id.startswith(("ClarityCoverage", "ClarityField"))
+    """The ids of the coverage model (one robot or a team, with or without a field or a battery)."""
+    return env_id.startswith(("ClarityCoverage", "ClarityField", "ClarityPersistent"))
 
 
 def has_torch(env_id):
-    """The coverage ids (one robot or a team, fields too) run on torch too."""
+    """The coverage ids (one robot or a team, fields and batteries too) run on torch too."""
     return is_coverage(env_id)
 
 

@@ -88,3 +88,60 @@ def test_fused_step_on_torch_equals_numpy(seed):
     for sa, sb in zip(seen_a, seen_b):
         for u, v in zip(sa, sb):
             np.testing.assert_allclose(v.numpy(), u, rtol=1e-12)
+
+
+BATTERY = {"ClarityPersistent-v0": {"start": (0.02, 0.01)},
+           "ClarityPersistentTeam-v0": {"start": [(0.02, 0.01), (0.01, 0.02), (0.0, 0.03)]}}
+
+
+@pytest.mark.parametrize("obs_type", ["dict", "ego"])
+@pytest.mark.parametrize("env_id", sorted(BATTERY))
+def test_torch_battery_equals_numpy_through_charging_queueing_and_depletion(env_id, obs_type):
+    """The battery ids on torch: robots start at the station (a team queues there), fly off on a small
+    battery and deplete; state of charge, the queue, rewards, flags and observations equal numpy's."""
+    # charge_radius 0.06: a full-speed step from the station at the corner (0, 0) ends exactly 0.05 away, where
+    # a last-bit difference of the positions would decide whether the robot is at the station
+    kw = {"grid_shape": (16, 16), "obs_type": obs_type, "battery_capacity": 3.0, "charge_rate": 0.2,
+          "charge_radius": 0.06, **BATTERY[env_id]}
+    a = gym.make_vec(env_id, num_envs=4, vectorization_mode="vector_entry_point", dtype="float64", **kw)
+    b = gym.make_vec(env_id, num_envs=4, vectorization_mode="vector_entry_point", dtype="float64", device="cpu", **kw)
+    a.reset(seed=3), b.reset(seed=3)
+    rng = np.random.default_rng(0)
+    depleted, charged, waited = 0, 0.0, 0.0
+    for t in range(200):
+        act = rng.uniform(-1, 1, a.action_space.shape).astype(np.float32) * (0.05 if t < 40 else 1.0)
+        ra, rb = a.step(act), b.step(torch.as_tensor(act))
+        for k in ra[0]:
+            np.testing.assert_allclose(ra[0][k], rb[0][k].numpy(), rtol=1e-6, atol=1e-7, err_msg=k)
+        np.testing.assert_allclose(ra[1], rb[1].numpy(), rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(ra[2], rb[2].numpy())
+        np.testing.assert_array_equal(ra[3], rb[3].numpy())
+        for k in ("soc", "soc_min", "time_charging", "time_waiting", "depleted"):
+            if k in ra[4]:
+                np.testing.assert_allclose(np.asarray(ra[4][k], float), rb[4][k].double().numpy(), rtol=1e-12, err_msg=k)
+        depleted += int(ra[2].sum())
+        charged = max(charged, float(ra[4]["time_charging"].max()))
+        waited = max(waited, float(np.max(ra[4].get("time_waiting", 0.0))))
+    assert depleted >= 4 and charged > 1.0  # every env ran dry once, after charging
+    assert waited > 1.0 or env_id == "ClarityPersistent-v0"  # the team queued at the station
+
+
+@pytest.mark.parametrize("env_id", sorted(BATTERY))
+def test_energy_filter_on_a_torch_vector_env_acts_as_on_numpy(env_id):
+    """VectorEnergyReturn reads a torch env's state on the host: the same interventions, never a depletion."""
+    from clarity_gym.wrappers import VectorEnergyReturn
+
+    kw = {"grid_shape": (16, 16), "battery_capacity": 5.0, "charge_rate": 0.2}
+    a = VectorEnergyReturn(gym.make_vec(env_id, num_envs=3, dtype="float64", **kw))
+    b = VectorEnergyReturn(gym.make_vec(env_id, num_envs=3, dtype="float64", device="cpu", **kw))
+    a.reset(seed=1), b.reset(seed=1)
+    rng = np.random.default_rng(0)
+    interventions = 0
+    for _ in range(250):
+        act = rng.uniform(-1, 1, a.action_space.shape).astype(np.float32)
+        ra, rb = a.step(act), b.step(act)
+        np.testing.assert_array_equal(ra[4]["energy_intervened"], rb[4]["energy_intervened"])
+        np.testing.assert_allclose(ra[1], rb[1].numpy(), rtol=1e-9, atol=1e-12)
+        assert not ra[2].any() and not rb[2].numpy().any()
+        interventions += int(ra[4]["energy_intervened"].sum())
+    assert interventions > 50

@@ -18,8 +18,8 @@ robots do, and an empty robot at a station is not depleted). One robot alone is 
 single robot's battery is the same as without the queue.
 
 :class:`BatteryKeys` is the config mixin holding the keys (validated, each error naming its key);
-:class:`Battery` is the model part (numpy backend) that :class:`~clarity_gym.envs.coverage.model.CoverageModel`
-uses when its config has the keys.
+:class:`Battery` is the model part (numpy arrays or torch tensors, as the model's) that
+:class:`~clarity_gym.envs.coverage.model.CoverageModel` uses when its config has the keys.
 """
 
 from __future__ import annotations
@@ -30,9 +30,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from ..._backend import namespace
 from ...config import MAX_SCALE, SCALE, check_pair, set_number
 
-__all__ = ["Battery", "BatteryKeys", "has_battery", "return_soc", "stations_of"]
+__all__ = ["Battery", "BatteryKeys", "has_battery", "return_soc", "stations_of", "where_mask"]
 
 
 def has_battery(config) -> bool:
@@ -152,57 +153,79 @@ class BatteryKeys:
 
 
 class Battery:
-    """The battery part of a coverage model: reset, one step, metrics and observation parts (numpy)."""
+    """The battery part of a coverage model: reset, one step, metrics and observation parts. Its methods
+    take numpy arrays or torch tensors (the model's backend; a policy's numpy arrays on a torch model too)
+    and return the same kind."""
 
     def __init__(self, model):
         cfg = model.config
-        if model.device is not None:
-            raise ValueError(f"the battery (config key 'battery_capacity') runs on the numpy backend: use device=None, "
-                             f"got device={model.device!r}")
-        self.model, self.config = model, cfg
+        self.model, self.config, self.device = model, cfg, model.device
         self.stations = cfg.stations
         self.n = cfg.n_robots
         self._extent = (model.grid.high - model.grid.low).astype(np.float64)
+        self._tensors: dict = {}  # per torch device: (stations, extent)
+
+    def _consts(self, like):
+        """``(xp, stations (K, 2), extent (2,))`` in the namespace (and on the device) of ``like``."""
+        xp = namespace(like)
+        if xp is np:
+            return np, self.stations, self._extent
+        key = str(like.device)
+        if key not in self._tensors:
+            self._tensors[key] = tuple(xp.as_tensor(a, device=like.device) for a in (self.stations, self._extent))
+        return (xp, *self._tensors[key])
 
     # -- geometry ---------------------------------------------------------------------------------
     def nearest(self, x):
         """``(offset, distance)`` to the nearest station of positions ``x (..., >=2)``: ``(..., 2)`` metres
         (station minus position) and ``(...)``."""
-        d = self.stations - np.asarray(x)[..., None, :2]  # (..., K, 2)
-        dist = np.sqrt((d * d).sum(-1))
+        x = x if namespace(x) is not np else np.asarray(x)
+        xp, stations, _ = self._consts(x)
+        d = stations - x[..., None, :2]  # (..., K, 2)
+        dist = xp.sqrt((d * d).sum(-1))
         if len(self.stations) == 1:
             return d[..., 0, :], dist[..., 0]
         k = dist.argmin(-1)
-        return np.take_along_axis(d, k[..., None, None], -2)[..., 0, :], np.take_along_axis(dist, k[..., None], -1)[..., 0]
+        take = np.take_along_axis if xp is np else xp.take_along_dim
+        return take(d, k[..., None, None], -2)[..., 0, :], take(dist, k[..., None], -1)[..., 0]
 
     def at_station(self, x):
         """``(...)`` bools: positions within ``charge_radius`` of a station."""
         return self.nearest(x)[1] <= self.config.charge_radius
 
     # -- dynamics ---------------------------------------------------------------------------------
-    def reset(self, B: int) -> tuple[np.ndarray, ...]:
+    def reset(self, B: int) -> tuple:
         """``(soc, time_charging, time_waiting, arrival)`` at reset, each ``(B, N)`` (``arrival`` -1: the
-        step each robot's stay at a station began, none yet)."""
-        z = np.zeros((B, self.n))
-        return np.full((B, self.n), self.config.soc0), z, z.copy(), np.full((B, self.n), -1, np.int64)
+        step each robot's stay at a station began, none yet), on the model's backend."""
+        if self.device is None:
+            z = np.zeros((B, self.n))
+            return np.full((B, self.n), self.config.soc0), z, z.copy(), np.full((B, self.n), -1, np.int64)
+        import torch
+
+        kw = dict(device=self.device)
+        z = torch.zeros((B, self.n), dtype=torch.float64, **kw)
+        return (torch.full((B, self.n), self.config.soc0, dtype=torch.float64, **kw), z, z.clone(),
+                torch.full((B, self.n), -1, dtype=torch.int64, **kw))
 
     def queue(self, x, arrival, step):
         """``(charging, waiting, arrival')``, each ``(B, N)``, for positions ``x (B, N, >=2)``: the robot of
         each station that charges this step (the earliest ``arrival'``, ties by index), the others at a
         station, and each robot's arrival step (``arrival`` kept through a stay, else ``step``; -1 away)."""
-        d = np.sqrt(((self.stations - np.asarray(x)[..., None, :2]) ** 2).sum(-1))  # (B, N, K)
+        xp, stations, _ = self._consts(x)
+        d = xp.sqrt(((stations - x[..., None, :2]) ** 2).sum(-1))  # (B, N, K)
         k = d.argmin(-1)
-        at = np.take_along_axis(d, k[..., None], -1)[..., 0] <= self.config.charge_radius
-        arr = np.where(at, np.where(arrival >= 0, arrival, np.asarray(step)[:, None]), -1)
+        at = xp.amin(d, -1) <= self.config.charge_radius
+        arr = xp.where(at, xp.where(arrival >= 0, arrival, step[:, None]), -1)
         if self.n == 1:
-            return at, np.zeros_like(at), arr
-        key = arr * self.n + np.arange(self.n)  # arrival first, then index
+            return at, xp.zeros_like(at), arr
+        order = np.arange(self.n) if xp is np else xp.arange(self.n, device=x.device)
+        key = arr * self.n + order  # arrival first, then index
         big = np.iinfo(np.int64).max
-        charging = np.zeros_like(at)
-        rows = np.arange(len(at))
+        charging = xp.zeros_like(at)
+        rows = np.arange(len(at)) if xp is np else xp.arange(len(at), device=x.device)
         for s in range(len(self.stations)):
             mask = at & (k == s)
-            win = np.where(mask, key, big).argmin(1)
+            win = xp.where(mask, key, big).argmin(1)
             charging[rows, win] |= mask[rows, win]
         return charging, at & ~charging, arr
 
@@ -210,15 +233,16 @@ class Battery:
         """The state of charge one step of physical controls ``u (..., m)`` costs: ``(p_idle + p_move
         ||u||^2) dt / E_cap``."""
         cfg = self.config
-        return (cfg.p_idle + cfg.p_move * (np.asarray(u) ** 2).sum(-1)) * (cfg.dt / cfg.battery_capacity)
+        u = u if namespace(u) is not np else np.asarray(u)
+        return (cfg.p_idle + cfg.p_move * (u**2).sum(-1)) * (cfg.dt / cfg.battery_capacity)
 
     def next_soc(self, soc, x, u, charging=None):
         """``(soc', charging)``: the state of charge after one step from positions ``x`` under controls
         ``u`` (drain, plus ``charge_rate dt`` where ``charging``, default: where ``x`` is at a station),
         kept in ``[0, 1]``."""
         charging = self.at_station(x) if charging is None else charging
-        s = soc - self.drain(u) + np.where(charging, self.config.charge_rate * self.config.dt, 0.0)
-        return np.minimum(np.maximum(s, 0.0), 1.0), charging
+        s = soc - self.drain(u) + where_mask(charging, self.config.charge_rate * self.config.dt)
+        return (np.minimum(np.maximum(s, 0.0), 1.0) if namespace(s) is np else s.clamp(0.0, 1.0)), charging
 
     def depleted(self, soc, x):
         """``(...)`` bools: empty (``soc <= 0``) away from every station."""
@@ -231,8 +255,8 @@ class Battery:
         charging, waiting, arrival = self.queue(state.x, state.arrival, state.step)
         soc, _ = self.next_soc(state.soc, state.x, u, charging)
         dt = self.config.dt
-        changes = {"soc": soc, "time_charging": state.time_charging + np.where(charging, dt, 0.0),
-                   "time_waiting": state.time_waiting + np.where(waiting, dt, 0.0), "arrival": arrival}
+        changes = {"soc": soc, "time_charging": state.time_charging + where_mask(charging, dt),
+                   "time_waiting": state.time_waiting + where_mask(waiting, dt), "arrival": arrival}
         return changes, self.depleted(soc, x_new)
 
     def metrics(self, soc, time_charging, depleted, time_waiting=None) -> dict:
@@ -241,7 +265,7 @@ class Battery:
         or the team's total) per env; a team also ``time_waiting`` (the team's total, s in the queue),
         ``soc_robot_i``, ``depleted_robot_i``, ``time_charging_robot_i``, ``time_waiting_robot_i``."""
         low = "soc_min" if self.config.ROBOT_INFO else "soc"
-        out = {low: soc.min(1), "depleted": depleted.any(1), "time_charging": time_charging.sum(1)}
+        out = {low: namespace(soc).amin(soc, 1), "depleted": depleted.any(1), "time_charging": time_charging.sum(1)}
         if self.config.ROBOT_INFO:
             from .robots import robot_names
 
@@ -265,14 +289,25 @@ class Battery:
     def views(self, state, scaled: bool) -> dict:
         """Every robot's ``soc (B, N, 1)`` and ``station`` offset ``(B, N, 2)``, float32 within their boxes."""
         offset, _ = self.nearest(state.x)
-        ext = 2.0 if scaled else self._extent
+        xp, _, extent = self._consts(offset)
+        ext = 2.0 if scaled else extent
         if scaled:
-            offset = offset * (2.0 / self._extent)
-        off = np.clip(offset, -ext, ext).astype(np.float32)
-        return {"soc": np.asarray(state.soc, np.float32)[..., None], "station": off}
+            offset = offset * (2.0 / extent)
+        if xp is np:
+            return {"soc": np.asarray(state.soc, np.float32)[..., None], "station": np.clip(offset, -ext, ext).astype(np.float32)}
+        return {"soc": state.soc.to(xp.float32)[..., None], "station": offset.clamp(-ext, ext).to(xp.float32)}
 
     def observe(self, state, scaled: bool) -> dict:
         """The joint observation entries ``soc (B, N)`` and ``station (B, 2 N)``."""
         B = len(state.x)
         return {k: v.reshape(B, -1) for k, v in self.views(state, scaled).items()}
 
+
+
+def where_mask(mask, value: float):
+    """``value`` where ``mask``, else 0, in float64 (``np.where(mask, value, 0.0)``; on torch too)."""
+    if namespace(mask) is np:
+        return np.where(mask, value, 0.0)
+    import torch
+
+    return torch.zeros_like(mask, dtype=torch.float64).masked_fill_(mask, value)

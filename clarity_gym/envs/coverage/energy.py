@@ -51,6 +51,8 @@ from __future__ import annotations
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
+from ..._backend import to_numpy
+
 __all__ = ["EnergyFilter", "VectorEnergyReturn"]
 
 
@@ -205,17 +207,19 @@ class EnergyFilter:
 
 
 def _battery_model(env, where: str):
+    """The env's coverage model with a battery, on numpy (a torch model's numpy twin: the filter runs on
+    the host)."""
     model = getattr(env.unwrapped, "model", None)
     if getattr(model, "battery", None) is None:
         raise ValueError(f"{where} needs an env with a battery (ClarityPersistent-v0), got {type(env.unwrapped).__name__}")
-    return model
+    return model if model.device is None else type(model)(model.config)
 
 
 class VectorEnergyReturn(VectorWrapper):
     """:class:`clarity_gym.wrappers.EnergyReturn` for the native vector env (``gym.make_vec("ClarityPersistent-v0",
-    num_envs=N)``, the team id too): every row's action passes the same :class:`EnergyFilter` (keyword
-    arguments ``margin``, ``full``) on the env's float64 state, each row as the single-env wrapper would
-    filter it, in both autoreset modes.
+    num_envs=N)``, the team id too, numpy or torch): every row's action passes the same :class:`EnergyFilter`
+    (keyword arguments ``margin``, ``full``) on the env's float64 state (on the host), each row as the
+    single-env wrapper would filter it, in both autoreset modes.
 
     ``infos`` adds ``energy_intervened``, ``energy_returning`` and the episode's ``energy_interventions`` per
     row (with their ``_key`` masks; a row that restarts reports its new episode's zeros, and with
@@ -233,7 +237,8 @@ class VectorEnergyReturn(VectorWrapper):
     def _state(self):
         """Every row's positions ``(B, N, n)`` and charges ``(B, N)`` (float64, the env's own state)."""
         chunks = self.env.unwrapped._chunks
-        return np.concatenate([c.x for c in chunks]), np.concatenate([c.soc for c in chunks])
+        return (np.concatenate([to_numpy(c.x) for c in chunks]).astype(np.float64, copy=False),
+                np.concatenate([to_numpy(c.soc) for c in chunks]).astype(np.float64, copy=False))
 
     def _energy_info(self, infos, intervened, rows=None):
         every = np.ones(self.num_envs, bool) if rows is None else rows
@@ -265,7 +270,7 @@ class VectorEnergyReturn(VectorWrapper):
         B = self.num_envs
         safe, back, hit = self.filter.filter(x, soc, a.reshape(B, self.filter.N, self.filter.m), self._returning)
         obs, rewards, terminated, truncated, infos = self.env.step(safe.reshape(a.shape))
-        done = np.asarray(terminated) | np.asarray(truncated)
+        done = to_numpy(terminated) | to_numpy(truncated)
         changed = hit.any(1)
         self.interventions += changed
         self._returning = back

@@ -113,21 +113,22 @@ class DictObservation:
         extra = {k: _flat32(model, v, B) for k, v in _extra_maps(model, state).items()}
         if model.device is not None:
             f32 = model.xp.float32
-            return {
+            out = {
                 "state": state.x.reshape(B, -1).to(f32).clamp_(model._obs_low_t, model._obs_high_t),
                 "clarity": state.q.reshape(B, -1).to(f32, copy=True),
                 "target": state.q_target.reshape(B, -1).to(f32, copy=True),
                 **extra,
             }
-        x = state.x.reshape(B, -1).astype(np.float32)
-        # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
-        np.minimum(np.maximum(x, model._obs_low, out=x), model._obs_high, out=x)
-        out = {
-            "state": x,
-            "clarity": state.q.reshape(B, -1).astype(np.float32),
-            "target": state.q_target.reshape(B, -1).astype(np.float32),
-            **extra,
-        }
+        else:
+            x = state.x.reshape(B, -1).astype(np.float32)
+            # float32 rounding of an in-range float64 can step outside the float32 bounds: clip to them.
+            np.minimum(np.maximum(x, model._obs_low, out=x), model._obs_high, out=x)
+            out = {
+                "state": x,
+                "clarity": state.q.reshape(B, -1).astype(np.float32),
+                "target": state.q_target.reshape(B, -1).astype(np.float32),
+                **extra,
+            }
         if model.battery is not None:
             out.update(model.battery.observe(state, scaled=False))
         return out
@@ -394,6 +395,8 @@ def _robot_views(model, state) -> dict:
         for k, v in _extra_maps(model, state).items():
             v = model.xp.as_tensor(v, device=model.device).expand(B, *cells).reshape(B, 1, -1).to(f32)
             out[k] = v.expand(B, N, -1).contiguous()
+        if model.battery is not None:
+            out.update(model.battery.views(state, scaled=False))
         return out
     s = x.astype(np.float32)
     np.minimum(np.maximum(s, model.state_low.astype(np.float32)), model.state_high.astype(np.float32), out=s)

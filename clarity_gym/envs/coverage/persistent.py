@@ -7,9 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from .battery import BatteryKeys
+from .battery import BatteryKeys, where_mask
 from .config import RESET_KEYS, SPACE_KEYS, CoverageConfig
 from .env import ClarityCoverageEnv, ClarityCoverageVectorEnv
 
@@ -82,11 +80,12 @@ class ClarityPersistentEnv(ClarityCoverageEnv):
 
     @staticmethod
     def batch_info(config, metrics, reward, done):
-        penalty = np.where(metrics["depleted"], -config.depletion_penalty, 0.0)
+        penalty = where_mask(metrics["depleted"], -config.depletion_penalty)
         return {**metrics, "reward_deficit_decrease": reward - penalty, "reward_depletion": penalty}
 
 
 class ClarityPersistentVectorEnv(ClarityCoverageVectorEnv):
-    """``num_envs`` :class:`ClarityPersistentEnv` tasks on one leading batch axis (numpy backend)."""
+    """``num_envs`` :class:`ClarityPersistentEnv` tasks on one leading batch axis (numpy, or torch with
+    ``device=``)."""
 
     env_cls = ClarityPersistentEnv

@@ -61,7 +61,8 @@ class ClarityPersistentTeamEnv(ClarityCoverageTeamEnv):
 
 
 class ClarityPersistentTeamVectorEnv(ClarityCoverageTeamVectorEnv):
-    """``num_envs`` :class:`ClarityPersistentTeamEnv` teams on one leading batch axis (numpy backend)."""
+    """``num_envs`` :class:`ClarityPersistentTeamEnv` teams on one leading batch axis (numpy, or torch with
+    ``device=``)."""
 
     env_cls = ClarityPersistentTeamEnv
 
