@@ -11,11 +11,25 @@ from .battery import BatteryKeys, where_mask
 from .config import RESET_KEYS, SPACE_KEYS, CoverageConfig
 from .env import ClarityCoverageEnv, ClarityCoverageVectorEnv
 
-__all__ = ["ClarityPersistentEnv", "ClarityPersistentVectorEnv", "PersistentConfig"]
+__all__ = ["ClarityPersistentEnv", "ClarityPersistentVectorEnv", "PersistentConfig", "PersistentDefaults"]
 
 
 @dataclass(frozen=True)
-class PersistentConfig(CoverageConfig, BatteryKeys):
+class PersistentDefaults:
+    """The map and horizon defaults of the battery ids (one robot or a team): the decaying benchmark's map
+    and robot over 600 s; placed first among a config's bases, they replace the task's defaults."""
+
+    grid_shape: tuple[int, int] = (32, 32)
+    R: Any = 0.05
+    Q: Any = 0.15
+    target: Any = "random"
+    start: Any = "random"
+    horizon: float = 600.0
+    terminate_at_target: bool = False
+
+
+@dataclass(frozen=True)
+class PersistentConfig(PersistentDefaults, CoverageConfig, BatteryKeys):
     """The coverage task's keys plus the battery's (:class:`~clarity_gym.envs.coverage.battery.BatteryKeys`).
 
     Defaults: the decaying benchmark's robot and map (``ClarityCoverageDecay-v0``: 32 x 32 cells,
@@ -28,14 +42,6 @@ class PersistentConfig(CoverageConfig, BatteryKeys):
     ``1 / (charge_rate - p_idle / E_cap) = 22.5`` s at hover); ``depletion_penalty = 1``; the energy filter's
     ``return_margin = 0.02`` of the charge. Measured cycles and depletion times: docs/persistent.md.
     """
-
-    grid_shape: tuple[int, int] = (32, 32)
-    R: float = 0.05
-    Q: Any = 0.15
-    target: Any = "random"
-    start: Any = "random"
-    horizon: float = 600.0
-    terminate_at_target: bool = False
 
     #: The headline metrics: the share of depleted episodes, the mean clarity deficit, the time charging.
     METRICS = ("depleted", "mean_deficit", "time_charging")

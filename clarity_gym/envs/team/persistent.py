@@ -6,10 +6,9 @@ form is :func:`clarity_gym.envs.team.parallel.parallel_env` of this id."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 from ..coverage.battery import BatteryKeys
-from ..coverage.persistent import ClarityPersistentEnv
+from ..coverage.persistent import ClarityPersistentEnv, PersistentDefaults
 from .config import TeamConfig
 from .env import ClarityCoverageTeamEnv, ClarityCoverageTeamVectorEnv
 
@@ -17,7 +16,7 @@ __all__ = ["ClarityPersistentTeamEnv", "ClarityPersistentTeamVectorEnv", "Persis
 
 
 @dataclass(frozen=True)
-class PersistentTeamConfig(TeamConfig, BatteryKeys):
+class PersistentTeamConfig(PersistentDefaults, TeamConfig, BatteryKeys):
     """The team task's keys plus the battery's (:class:`~clarity_gym.envs.coverage.battery.BatteryKeys`),
     every robot with its own battery of the same keys.
 
@@ -27,13 +26,6 @@ class PersistentTeamConfig(TeamConfig, BatteryKeys):
     """
 
     n_robots: int = 3
-    grid_shape: tuple[int, int] = (32, 32)
-    R: Any = 0.05
-    Q: Any = 0.15
-    target: Any = "random"
-    start: Any = "random"
-    horizon: float = 600.0
-    terminate_at_target: bool = False
 
     METRICS = ("depleted", "mean_deficit", "time_charging", "time_waiting")
 
