@@ -283,7 +283,7 @@ def main(argv=None):
             best = max(at64, key=lambda r: r["x_sync"])
             ok = best["x_sync"] >= 3.0
             print(f"target native >= 3x SyncVectorEnv at N=64: {best['backend']} {best['x_sync']:.1f}x  {'PASS' if ok else 'FAIL'}")
-        if native and is_coverage(env_id):
+        if native and env_id.startswith(("ClarityCoverage", "ClarityField")):  # the target's ids (no battery)
             best = max(native, key=lambda r: r["cell_updates_per_s"])
             ok = best["cell_updates_per_s"] >= 1e8
             print(f"target >= 1e8 cell-updates/s (threads={args.threads}): {LABELS[best['backend']]} N={best['n']} "
