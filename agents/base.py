@@ -197,6 +197,18 @@ def nominal_state(nom) -> dict:
     return {} if nom is None else {"nominal": nom}
 
 
+def initial_nominal_state(nominal, batch_size: int) -> dict:
+    """A filtered nominal's initial state as its filter's entries (:func:`nominal_state`; none for an SB3
+    model)."""
+    return nominal_state(nominal.initial_state(batch_size) if isinstance(nominal, Policy) else None)
+
+
+def reset_nominal(nominal) -> None:
+    """Reset a filtered nominal policy, when it has ``reset``."""
+    if nominal is not None and callable(getattr(nominal, "reset", None)):
+        nominal.reset()
+
+
 def act_nominal(nominal, observation, state: dict, deterministic: bool = True):
     """``(actions, entries)``: the nominal's actions on a batch and its new state as the filter's entries
     (:func:`nominal_state`), its state read back from the filter's ``state``; an SB3 model acts by

@@ -26,7 +26,7 @@ from clarity_gym.envs.landing.cbf import (
     solve_cbf_qp,
 )
 
-from .base import Policy, wrong_env
+from .base import Policy, reset_nominal, wrong_env
 from .options import parse_options
 
 __all__ = [
@@ -153,8 +153,7 @@ class CBFQPPolicy(NominalLandingPolicy):
     def reset(self) -> None:
         super().reset()
         self.episode_counts = {"interventions": 0, "infeasible": 0}
-        if self.nominal is not None and callable(getattr(self.nominal, "reset", None)):
-            self.nominal.reset()
+        reset_nominal(self.nominal)
 
     def act(self, observation, state, deterministic: bool = True):
         x, est, q = self._rows(observation)

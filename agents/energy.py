@@ -15,7 +15,7 @@ import numpy as np
 
 from clarity_gym.envs.coverage.energy import EnergyFilter
 
-from .base import Policy, act_nominal, nominal_state, split_nominal, wrong_env
+from .base import Policy, act_nominal, initial_nominal_state, reset_nominal, split_nominal, wrong_env
 from .options import option_number, parse_options
 
 __all__ = ["EnergyReturnPolicy", "make_energy_return"]
@@ -58,12 +58,10 @@ class EnergyReturnPolicy(Policy):
     def reset(self) -> None:
         super().reset()
         self.episode_counts = {"interventions": 0}
-        if callable(getattr(self.nominal, "reset", None)):
-            self.nominal.reset()
+        reset_nominal(self.nominal)
 
     def initial_state(self, batch_size: int):
-        nom = self.nominal.initial_state(batch_size) if isinstance(self.nominal, Policy) else None
-        return {"returning": np.zeros((batch_size, self.filter.N), bool), **nominal_state(nom)}
+        return {"returning": np.zeros((batch_size, self.filter.N), bool), **initial_nominal_state(self.nominal, batch_size)}
 
     def positions(self, observation) -> np.ndarray:
         """The robots' states ``(B, N, n)`` from a batched observation."""

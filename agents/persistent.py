@@ -20,7 +20,7 @@ import numpy as np
 from clarity_gym.clarity import optimal_dwell_time
 
 from ._coverage import CoverageSetup, require_coverage_dict
-from .base import Policy, act_nominal, nominal_state, split_nominal, wrong_env
+from .base import Policy, act_nominal, initial_nominal_state, reset_nominal, split_nominal, wrong_env
 from .energy import EnergyReturnPolicy, default_nominal
 from .options import option_number, parse_options
 
@@ -75,12 +75,11 @@ class PeriodicReturnPolicy(Policy):
     def reset(self) -> None:
         super().reset()
         self.episode_counts = {"returns": 0}
-        if callable(getattr(self.nominal, "reset", None)):
-            self.nominal.reset()
+        reset_nominal(self.nominal)
 
     def initial_state(self, batch_size: int):
-        nom = self.nominal.initial_state(batch_size) if isinstance(self.nominal, Policy) else None
-        return {"clock": np.zeros(batch_size), "returning": np.zeros(batch_size, bool), **nominal_state(nom)}
+        return {"clock": np.zeros(batch_size), "returning": np.zeros(batch_size, bool),
+                **initial_nominal_state(self.nominal, batch_size)}
 
     def act(self, observation, state, deterministic: bool = True):
         x = np.asarray(observation["state"], np.float64)
