@@ -14,6 +14,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from _stopping import child_env, signal_and_wait
 
 import clarity_gym
 from clarity_gym.cli import main
@@ -143,7 +144,7 @@ def test_a_signal_stops_the_command_with_the_finished_episodes_kept(minari, tmp_
             "--out", "signal-v0", "--no-progress"]
     meta = Path(os.environ["MINARI_DATASETS_PATH"]) / "signal-v0" / "data" / "metadata.json"
     proc = subprocess.Popen([sys.executable, "-c", run, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=Path(__file__).resolve().parents[1])
+                            text=True, env=child_env(), cwd=Path(__file__).resolve().parents[1])
     try:
         deadline = time.monotonic() + 180
         while True:  # at least one episode written
@@ -155,8 +156,7 @@ def test_a_signal_stops_the_command_with_the_finished_episodes_kept(minari, tmp_
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "no episode written within 180 s"
             time.sleep(0.1)
-        os.kill(proc.pid, sig)
-        _, stderr = proc.communicate(timeout=120)
+        _, stderr = signal_and_wait(proc, sig)
     finally:
         if proc.poll() is None:
             proc.kill()

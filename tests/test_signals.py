@@ -5,7 +5,6 @@ signal (130 or 143) in one line."""
 from __future__ import annotations
 
 import csv
-import os
 import signal
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _stopping import child_env, signal_and_wait
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The command line with Python's own Ctrl-C handler (a child of a shell that ignores SIGINT inherits that).
@@ -42,17 +42,15 @@ def _lines(path: Path) -> int:
 
 def _stop_after(argv, path: Path, lines: int, sig) -> tuple[int, str, str]:
     """Run the command line, send ``sig`` once ``path`` has ``lines`` lines; its status, stdout, stderr."""
-    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg"}
     proc = subprocess.Popen([sys.executable, "-c", RUN, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env, cwd=ROOT)
+                            text=True, env=child_env(), cwd=ROOT)
     try:
         deadline = time.monotonic() + 180
         while _lines(path) < lines:  # at least one run is finished
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, f"{path} did not reach {lines} lines within 180 s"
             time.sleep(0.1)
-        os.kill(proc.pid, sig)
-        stdout, stderr = proc.communicate(timeout=120)
+        stdout, stderr = signal_and_wait(proc, sig)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -166,16 +164,14 @@ def test_held_signals_delivers_a_signal_after_the_write():
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_stopped_hjb_solve_exits_in_one_line_and_leaves_no_partial_file(tmp_path, sig):
     """``perceive`` stops during its solve: the status and line of the signal, no traceback, nothing cached."""
-    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg"}
     argv = ["perceive", "--grid", "161x161", "--q-points", "51", "--cache-dir", str(tmp_path / "cache"),
             "--out", str(tmp_path / "out")]
     proc = subprocess.Popen([sys.executable, "-c", RUN, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env, cwd=ROOT)
+                            text=True, env=child_env(), cwd=ROOT)
     try:
         time.sleep(6)  # imports, the env and the solve's set-up; the solve itself takes far longer
         assert proc.poll() is None, proc.communicate()
-        os.kill(proc.pid, sig)
-        stdout, stderr = proc.communicate(timeout=120)
+        stdout, stderr = signal_and_wait(proc, sig)
     finally:
         if proc.poll() is None:
             proc.kill()

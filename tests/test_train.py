@@ -3,7 +3,6 @@ the loaded model acts exactly as the trained one; task mismatches are refused by
 rounding and SIGTERM."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -13,6 +12,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from _stopping import child_env, signal_and_wait
 
 import clarity_gym  # noqa: F401
 from agents import make_policy
@@ -252,8 +252,7 @@ def test_sigterm_stops_training_like_ctrl_c_and_saves(tmp_path):
     cmd = [sys.executable, "-m", "clarity_gym", "train", "--steps", "100000000", "--out", str(out), "--no-progress",
            "--checkpoint-every", "1024", "--set", "n_envs=8", "n_steps=128", "batch_size=256", "n_epochs=1",
            "policy_kwargs={'net_arch': [16]}"]
-    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg", "PYTHONFAULTHANDLER": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env(),
                             cwd=Path(__file__).resolve().parents[1])
     try:
         deadline = time.monotonic() + 180
@@ -261,12 +260,7 @@ def test_sigterm_stops_training_like_ctrl_c_and_saves(tmp_path):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "no checkpoint within 180 s"
             time.sleep(0.2)
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            stdout, stderr = proc.communicate(timeout=120)
-        except subprocess.TimeoutExpired:  # hung: SIGABRT makes faulthandler print every thread's stack
-            os.kill(proc.pid, signal.SIGABRT)
-            pytest.fail(f"no exit within 120 s of SIGTERM; the threads:\n{proc.communicate(timeout=60)[1][-6000:]}")
+        stdout, stderr = signal_and_wait(proc, signal.SIGTERM)
     finally:
         if proc.poll() is None:
             proc.kill()
