@@ -145,3 +145,12 @@ def test_energy_filter_on_a_torch_vector_env_acts_as_on_numpy(env_id):
         assert not ra[2].any() and not rb[2].numpy().any()
         interventions += int(ra[4]["energy_intervened"].sum())
     assert interventions > 50
+
+
+@pytest.mark.parametrize("env_id", ["ClarityCoverage-v0", "ClarityCoverageTeamDecay-v0", "ClarityPersistent-v0"])
+def test_a_bad_device_is_a_clear_error_naming_it(env_id):
+    with pytest.raises(ValueError, match="device 'tpu9'|got 'tpu9'"):
+        gym.make_vec(env_id, num_envs=2, device="tpu9")
+    if not torch.cuda.is_available():  # a CPU-only torch: 'cuda' is refused by name, not by torch's assertion
+        with pytest.raises(ValueError, match="device 'cuda'.*no CUDA device"):
+            gym.make_vec(env_id, num_envs=2, device="cuda")

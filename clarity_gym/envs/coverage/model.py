@@ -422,6 +422,9 @@ def _backend_of(device, dtype):
         dev = torch.device(device)
     except (RuntimeError, TypeError) as e:
         raise ValueError(f"device must be None or a torch device, got {device!r}: {e}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: this torch has no CUDA device (torch.cuda.is_available() is False); "
+                         "use device='cpu', or None for numpy")
     name = "float64" if dtype is None else str(np.dtype(dtype)) if not isinstance(dtype, torch.dtype) else str(dtype).split(".")[-1]
     if name not in ("float32", "float64"):
         raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
