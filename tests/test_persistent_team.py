@@ -142,3 +142,33 @@ def test_vector_env_matches_single_envs():
 def test_bad_keys_name_the_key(overrides, key):
     with pytest.raises(ValueError, match=f"'{key}'"):
         gym.make(ID, **{**SMALL, **overrides})
+
+
+@pytest.mark.parametrize("stations", [(0.0, 0.0), [(0.0, 0.0), (1.0, 1.0), (0.5, 0.5)]], ids=["one", "three"])
+def test_the_queue_on_random_batches_matches_a_robot_by_robot_reference(stations):
+    """Battery.queue against a plain loop: per env and station, of the robots whose nearest station it is
+    and that lie within charge_radius, the earliest arrival charges (ties by index); numpy and torch."""
+    import torch
+
+    env = gym.make_vec("ClarityPersistentTeam-v0", num_envs=2, n_robots=5, station=stations, charge_radius=0.3)
+    battery = env.unwrapped.model.battery
+    st = np.asarray(battery.stations)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        x = rng.uniform(0, 1, (20, 5, 2))
+        x[rng.uniform(size=(20, 5)) < 0.5] *= 0.1
+        arrival, step = rng.integers(-1, 5, (20, 5)), rng.integers(5, 9, 20)
+        ref_c, ref_a = np.zeros((20, 5), bool), np.full((20, 5), -1)
+        for b in range(20):
+            d = np.hypot(*(st[None] - x[b][:, None]).transpose(2, 0, 1))  # (robots, stations)
+            near, at = d.argmin(1), d.min(1) <= 0.3
+            ref_a[b] = np.where(at, np.where(arrival[b] >= 0, arrival[b], step[b]), -1)
+            for s in range(len(st)):
+                here = [i for i in range(5) if at[i] and near[i] == s]
+                if here:
+                    ref_c[b, min(here, key=lambda i: (ref_a[b, i], i))] = True
+        for xp_args in ((x, arrival, step), tuple(torch.as_tensor(a) for a in (x, arrival, step))):
+            charging, waiting, arr = (np.asarray(v) for v in battery.queue(*xp_args))
+            np.testing.assert_array_equal(charging, ref_c)
+            np.testing.assert_array_equal(arr, ref_a)
+            np.testing.assert_array_equal(waiting, (ref_a >= 0) & ~ref_c)

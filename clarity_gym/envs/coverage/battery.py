@@ -213,7 +213,6 @@ class Battery:
         station, and each robot's arrival step (``arrival`` kept through a stay, else ``step``; -1 away)."""
         xp, stations, _ = self._consts(x)
         d = xp.sqrt(((stations - x[..., None, :2]) ** 2).sum(-1))  # (B, N, K)
-        k = d.argmin(-1)
         at = xp.amin(d, -1) <= self.config.charge_radius
         arr = xp.where(at, xp.where(arrival >= 0, arrival, step[:, None]), -1)
         if self.n == 1:
@@ -222,11 +221,11 @@ class Battery:
         key = arr * self.n + order  # arrival first, then index
         big = np.iinfo(np.int64).max
         charging = xp.zeros_like(at)
-        rows = np.arange(len(at)) if xp is np else xp.arange(len(at), device=x.device)
+        k = d.argmin(-1) if len(self.stations) > 1 else None
         for s in range(len(self.stations)):
-            mask = at & (k == s)
-            win = xp.where(mask, key, big).argmin(1)
-            charging[rows, win] |= mask[rows, win]
+            mask = at if k is None else at & (k == s)
+            win = xp.where(mask, key, big).argmin(1)  # a robot at the station, when one is
+            charging |= (order == win[:, None]) & mask
         return charging, at & ~charging, arr
 
     def drain(self, u):
