@@ -98,7 +98,8 @@ def arange_like(n, like):
 
 
 def indicator(cond, value: float, like):
-    """``value`` where ``cond`` else 0, in the float dtype (and device) of ``like``.
+    """``value`` where ``cond`` else 0 (``+0.0``, also for a negative or infinite ``value``), in the float
+    dtype (and device) of ``like``.
 
     ``torch.where(cond, 1.0, 0.0)`` would give the default dtype (float32) whatever ``like`` is.
     """
@@ -106,7 +107,7 @@ def indicator(cond, value: float, like):
         import torch
 
         dtype = like.dtype if getattr(like, "is_floating_point", lambda: False)() else torch.get_default_dtype()
-        return cond.to(dtype) * value
+        return torch.zeros_like(cond, dtype=dtype).masked_fill_(cond, value)
     return np.where(cond, float(value), 0.0)
 
 

@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ..._backend import namespace
+from ..._backend import clamp_max, clamp_min, indicator, namespace
 from ...config import MAX_SCALE, SCALE, check_pair, set_number
 
-__all__ = ["Battery", "BatteryKeys", "has_battery", "return_soc", "stations_of", "where_mask"]
+__all__ = ["Battery", "BatteryKeys", "has_battery", "return_soc", "stations_of"]
 
 
 def has_battery(config) -> bool:
@@ -179,8 +179,8 @@ class Battery:
     def nearest(self, x):
         """``(offset, distance)`` to the nearest station of positions ``x (..., >=2)``: ``(..., 2)`` metres
         (station minus position) and ``(...)``."""
-        x = x if namespace(x) is not np else np.asarray(x)
         xp, stations, _ = self._consts(x)
+        x = np.asarray(x) if xp is np else x
         d = stations - x[..., None, :2]  # (..., K, 2)
         dist = xp.sqrt((d * d).sum(-1))
         if len(self.stations) == 1:
@@ -240,8 +240,8 @@ class Battery:
         ``u`` (drain, plus ``charge_rate dt`` where ``charging``, default: where ``x`` is at a station),
         kept in ``[0, 1]``."""
         charging = self.at_station(x) if charging is None else charging
-        s = soc - self.drain(u) + where_mask(charging, self.config.charge_rate * self.config.dt)
-        return (np.minimum(np.maximum(s, 0.0), 1.0) if namespace(s) is np else s.clamp(0.0, 1.0)), charging
+        s = soc - self.drain(u) + indicator(charging, self.config.charge_rate * self.config.dt, soc)
+        return clamp_max(clamp_min(s, 0.0), 1.0), charging
 
     def depleted(self, soc, x):
         """``(...)`` bools: empty (``soc <= 0``) away from every station."""
@@ -254,8 +254,8 @@ class Battery:
         charging, waiting, arrival = self.queue(state.x, state.arrival, state.step)
         soc, _ = self.next_soc(state.soc, state.x, u, charging)
         dt = self.config.dt
-        changes = {"soc": soc, "time_charging": state.time_charging + where_mask(charging, dt),
-                   "time_waiting": state.time_waiting + where_mask(waiting, dt), "arrival": arrival}
+        changes = {"soc": soc, "time_charging": state.time_charging + indicator(charging, dt, state.time_charging),
+                   "time_waiting": state.time_waiting + indicator(waiting, dt, state.time_waiting), "arrival": arrival}
         return changes, self.depleted(soc, x_new)
 
     def metrics(self, soc, time_charging, depleted, time_waiting=None) -> dict:
@@ -300,13 +300,3 @@ class Battery:
         """The joint observation entries ``soc (B, N)`` and ``station (B, 2 N)``."""
         B = len(state.x)
         return {k: v.reshape(B, -1) for k, v in self.views(state, scaled).items()}
-
-
-
-def where_mask(mask, value: float):
-    """``value`` where ``mask``, else 0, in float64 (``np.where(mask, value, 0.0)``; on torch too)."""
-    if namespace(mask) is np:
-        return np.where(mask, value, 0.0)
-    import torch
-
-    return torch.zeros_like(mask, dtype=torch.float64).masked_fill_(mask, value)

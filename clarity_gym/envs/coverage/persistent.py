@@ -7,7 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from .battery import BatteryKeys, where_mask
+from ..._backend import indicator
+from .battery import BatteryKeys
 from .config import RESET_KEYS, SPACE_KEYS, CoverageConfig
 from .env import ClarityCoverageEnv, ClarityCoverageVectorEnv
 
@@ -86,7 +87,7 @@ class ClarityPersistentEnv(ClarityCoverageEnv):
 
     @staticmethod
     def batch_info(config, metrics, reward, done):
-        penalty = where_mask(metrics["depleted"], -config.depletion_penalty)
+        penalty = indicator(metrics["depleted"], -config.depletion_penalty, reward)
         return {**metrics, "reward_deficit_decrease": reward - penalty, "reward_depletion": penalty}
 
 
