@@ -372,7 +372,7 @@ def coverage_metrics(q, q_target, t) -> dict:
         deficit = d.clamp_(min=0.0).sum(1).double() / n
         below = d.sign_().sum(1).double()  # count of d > 0 (exact: integers in float)
         return {"mean_deficit": deficit, "mean_error": error, "fraction_at_target": 1.0 - below / n, "t": t}
-    below = (d > 0).view(np.uint8).sum(1, dtype=np.int32)  # the count of d > 0: half the cost of a bool sum
+    below = (d > 0).view(np.uint8).sum(1, dtype=np.int32)  # the count of d > 0 (cheaper than summing bools)
     error = d.sum(1) / -n
     deficit = np.maximum(d, 0.0, out=d).sum(1) / n  # d is a temporary: clamp it in place
     if d.dtype != np.float64:
