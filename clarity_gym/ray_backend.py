@@ -45,13 +45,14 @@ def environ(**values):
 
 
 @contextlib.contextmanager
-def connect(address: str | None = None, num_cpus: int | None = None, what: str = "--ray"):
+def connect(address: str | None = None, num_cpus: int | None = None, what: str = "--ray", log_to_driver: bool = True):
     """Ray for the duration: ``address`` ``None`` or ``"local"`` starts a local instance (``num_cpus``,
     default all cores; its workers at this process's priority, not Ray's default niceness 15, under which
     a busy machine starves them; ``RAY_worker_niceness`` overrides); ``"auto"`` joins the cluster started
     on this machine by ``ray start``, and ``host:port`` (or ``ray://host:port``) joins that one. Already
     connected (``ray.init`` called before): that connection is used and left open. A failed connection is
-    a ``ValueError`` naming ``what`` and the address. Yields the ``ray`` module."""
+    a ``ValueError`` naming ``what`` and the address. ``log_to_driver=False``: the workers' output is not
+    printed in this process. Yields the ``ray`` module."""
     ray = require_ray(what)
     if ray.is_initialized():
         yield ray
@@ -63,7 +64,8 @@ def connect(address: str | None = None, num_cpus: int | None = None, what: str =
         if not local and address != "auto" and not address.startswith("ray://"):
             _reachable(address)
         with environ(RAY_worker_niceness=os.environ.get("RAY_worker_niceness", "0") if local else None):
-            ray.init(address="local" if local else address, logging_level=logging.WARNING, **kwargs)
+            ray.init(address="local" if local else address, logging_level=logging.WARNING, log_to_driver=log_to_driver,
+                     **kwargs)
     except Exception as e:  # noqa: BLE001  (Ray raises ConnectionError, RuntimeError, ValueError, ...)
         text = (str(e).strip().splitlines() or [repr(e)])[0]
         if len(text) > 1 and text[0] == text[-1] and text[0] in "'\"":  # Ray quotes some of its messages

@@ -24,8 +24,10 @@ SMALL = {"grid_shape": (16, 16)}
 
 @pytest.fixture(scope="module")
 def local_ray():
-    """One local Ray instance of 2 CPUs for the module (start-up is the slow part)."""
-    with connect(num_cpus=2):
+    """One local Ray instance of 2 CPUs for the module (start-up is the slow part). Its workers' output is
+    not forwarded here: a worker ending late would print into a later test's captured stderr, which the
+    tests read as a command's own."""
+    with connect(num_cpus=2, log_to_driver=False):
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers get this module's classes
         yield ray
         ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
