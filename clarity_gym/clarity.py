@@ -171,7 +171,7 @@ def _riccati_tau(xp, gamma, Q, dt, Qh=None, dth=None):
     return xp.tanh(s * dt) / s
 
 
-def clarity_step(q, gamma, Q, dt):
+def clarity_step(q, gamma, Q, dt, levels=None):
     """Exact clarity after ``dt`` for constant ``gamma`` and ``Q`` (solution of eq. clarity_dynamics).
 
     With ``s = sqrt(gamma Q)`` and ``tau = tanh(s dt) / s``::
@@ -186,7 +186,18 @@ def clarity_step(q, gamma, Q, dt):
     ``gamma -> inf``, ``q+ = 1``, to rounding (for ``dt >= 1e-290`` and ``Q <= 1e270``; float32:
     ``dt >= 1e-30``, ``Q <= 1e23``). ``gamma tau`` and ``Q tau`` are capped at the largest finite value,
     so ``q+`` is a number in ``[0, 1]`` for all finite ``q, Q, dt`` in the arrays' dtype.
+
+    ``levels``: ``(values, which)``, a promise that ``gamma == values[which]`` (a few rates, integer
+    indices into them), as for sensors with one :attr:`~clarity_gym.sensing.Sensor.rate_level`; with
+    scalar ``Q`` and ``dt`` on numpy ``tau`` is then evaluated at ``values`` only (the same numbers: every
+    operation of ``tau`` is elementwise).
+
+    On numpy, operands of one shape larger than :data:`STEP_BLOCK` elements are stepped block by block (the
+    same numbers: the step is elementwise), so that its temporaries stay small.
     """
+    blocked = _step_blocks(q, gamma, Q, dt, levels)
+    if blocked is not None:
+        return blocked
     Qh, dth = _host(Q), _host(dt)
     if Qh is None or dth is None:
         xp, q, gamma, Q, dt = coerce(q, gamma, Q, dt)
@@ -199,7 +210,11 @@ def clarity_step(q, gamma, Q, dt):
             Q = Qh = min(Qh, big)
             dt = dth = min(dth, big)
     gamma = clamp_max(gamma, float_limits(gamma)[0])
-    tau = _riccati_tau(xp, gamma, Q, dt, Qh, dth)
+    if levels is not None and xp is np and Qh is not None and dth is not None:
+        values = clamp_max(np.asarray(levels[0], dtype=gamma.dtype), float_limits(gamma)[0])
+        tau = _riccati_tau(xp, values, Q, dt, Qh, dth).take(levels[1])
+    else:
+        tau = _riccati_tau(xp, gamma, Q, dt, Qh, dth)
     # gamma tau <= largest * dt and Q tau <= Q dt: capped only where that bound can overflow
     if dth is not None and dth <= 0.25:
         gain = gamma * tau * (1.0 - q)
@@ -212,6 +227,33 @@ def clarity_step(q, gamma, Q, dt):
         b = Q * tau
         loss = clamp_max(b, float_limits(b)[0]) * q
     return (q + gain) / (1.0 + gain + loss)
+
+
+#: numpy: the elements per block of :func:`clarity_step` (64 KB of float64 per temporary). Larger
+#: temporaries are fresh memory from the allocator at every call (a page fault per 4 KB page).
+STEP_BLOCK = 8192
+
+
+def _step_blocks(q, gamma, Q, dt, levels):
+    """:func:`clarity_step` of numpy operands of one C-contiguous shape (or scalars) of more than
+    :data:`STEP_BLOCK` elements, block by block along the flattened cells; None for any other operands."""
+    parts = [a for a in (q, gamma, Q, dt, None if levels is None else levels[1]) if isinstance(a, np.ndarray) and a.ndim]
+    if not parts or parts[0].size <= STEP_BLOCK or not all(type(a) is np.ndarray for a in (q, gamma)):
+        return None
+    shape = parts[0].shape
+    if any(a.shape != shape or not a.flags.c_contiguous for a in parts):
+        return None
+    flat = [a.reshape(-1) if isinstance(a, np.ndarray) and a.ndim else a for a in (q, gamma, Q, dt)]
+    which = None if levels is None else levels[1].reshape(-1)
+    out = None
+    for i in range(0, parts[0].size, STEP_BLOCK):
+        cut = slice(i, i + STEP_BLOCK)
+        block = [a[cut] if isinstance(a, np.ndarray) and a.ndim else a for a in flat]
+        step = clarity_step(*block, None if levels is None else (levels[0], which[cut]))
+        if out is None:
+            out = np.empty(parts[0].size, step.dtype)
+        out[cut] = step
+    return out.reshape(shape)
 
 
 def clarity_decay(q, Q, dt):

@@ -7,6 +7,7 @@ and decay ``Q``; a robot at ``x`` raises the clarity of cell ``p`` at rate ``gam
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import threading
@@ -185,7 +186,7 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
     xp = namespace(q, x)
     pos = x[:, :2] if position is None else position
     wx, wy = grid.window(sensor.reach)
-    out = astype_like(clarity_decay(q, Q, dt), q)
+    out = _decayed(q, Q, dt) if xp is np else astype_like(clarity_decay(q, Q, dt), q)
     B = q.shape[0]
     Q_is_map = getattr(Q, "ndim", 0) == q.ndim
     if (wx, wy) == grid.shape:  # non-local sensor: every cell
@@ -207,7 +208,21 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
         rows, cols, pts = window_axes(grid, r, pos)
         win = (arange_like(B, rows)[:, None, None], rows[:, :, None], cols[:, None, :])
     gamma = sensor.information_rate(x[:, None, None, :], pts)  # (B, wx, wy)
-    step = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt)
+    level = getattr(sensor, "rate_level", None)
+    if level is not None and xp is np:  # the rate is 0 or level: tau at those two values
+        level = ((0.0, level), (gamma > 0).view(np.int8))
+    else:
+        level = None
+    if xp is np and B > 1 and q.flags.c_contiguous and out.flags.c_contiguous:
+        # the window's cells as flat indices: take/put are several times cheaper than 3-axis indexing
+        nx, ny = grid.shape
+        flat = (np.arange(B) * (nx * ny) + rows[:, 0] * ny + cols[:, 0])[:, None, None] + grid._window_constants(r)[5].reshape(wx, wy)
+        Q_win = Q
+        if Q_is_map:
+            Q_win = Q.reshape(-1).take(flat) if Q.flags.c_contiguous else Q[win]
+        out.reshape(-1)[flat] = clarity_step(q.reshape(-1).take(flat), gamma, Q_win, dt, level)
+        return (out, win, gamma) if return_rates else out
+    step = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt, level)
     out[win] = step if xp is np else step.to(out.dtype)  # numpy casts on assignment; torch's index_put does not
     return (out, win, gamma) if return_rates else out
 
@@ -358,7 +373,7 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return
         idx, g = _window_rates(grid, x, sensor, rows, cells)
         pos = np.flatnonzero(g > 0)
         k = _seen_robot(pos, g.shape[1])
-        idx_s, g_s = idx.ravel()[pos], g.ravel()[pos]
+        idx_s, g_s = idx.ravel().take(pos), g.ravel().take(pos)
         if g_s.dtype != np.float64:
             g_s = g_s.astype(np.float64)
         seen.append((k, idx_s, g_s, g_s))
@@ -372,17 +387,44 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return
             k, idx_s, g_s, _ = seen[i]
             seen[i] = (k, idx_s, g_s, fused if pick is None else fused[pick])
     at = seen[0][1] if len(seen) == 1 else np.concatenate([s[1] for s in seen] or [np.zeros(0, np.int64)])
-    q_at = new = q.reshape(-1)[at]
+    q_at = new = q.reshape(-1).take(at)
     if len(at):
         rate = seen[0][3] if len(seen) == 1 else np.concatenate([s[3] for s in seen])
-        Q_at = Q.reshape(-1)[at] if getattr(Q, "ndim", 0) == q.ndim else Q
-        new = astype_like(clarity_step(q_at, rate, Q_at, dt), q)
+        Q_at = Q.reshape(-1).take(at) if getattr(Q, "ndim", 0) == q.ndim else Q
+        new = astype_like(clarity_step(q_at, rate, Q_at, dt, _fused_levels(sensing, shared, rate)), q)
         out.reshape(-1)[at] = new
     if not return_seen:
         return out
     if not return_values:
         return out, seen
     return out, seen, [(q_at[c], new[c]) for c in _entry_slices(seen)]
+
+
+def _fused_levels(sensing, shared: bool, rate):
+    """``(values, which)`` of :func:`~clarity_gym.clarity.clarity_step` for the fused rates ``rate`` of
+    one entry of robots with one :attr:`~clarity_gym.sensing.Sensor.rate_level` ``c``, else None. A cell
+    seen by ``m`` robots has the rate ``c`` added ``m`` times in order from 0 (:func:`_summed_rates`), which
+    is ``values[m]``; ``m = rint(rate / c)`` (exact: the sum is within ``m`` roundings of ``m c``)."""
+    if len(sensing) != 1:
+        return None
+    x, sensor, _ = sensing[0]
+    c = getattr(sensor, "rate_level", None)
+    if c is None or not 0.0 < c < _F32_MAX or not len(x):
+        return None
+    if not shared:  # every seen cell's rate is its one robot's
+        return (c,), np.zeros(len(rate), np.int8)
+    return _level_sums(c, len(x)), np.rint(rate / c).astype(np.intp)
+
+
+@functools.lru_cache(maxsize=64)
+def _level_sums(c: float, n: int) -> np.ndarray:
+    """``[0, c, c + c, ...]``: ``c`` added ``0..n`` times in order (float64, read-only)."""
+    values = [0.0]
+    for _ in range(n):
+        values.append(values[-1] + c)
+    out = np.array(values)
+    out.setflags(write=False)
+    return out
 
 
 def _repeats(rows) -> bool:
@@ -447,12 +489,12 @@ def _summed_rates(parts, size):
         if len(parts) == 1:
             idx, rates = parts[0]
             np.add.at(buf, idx, rates)
-            return [buf[idx]]
+            return [buf.take(idx)]
         every = np.concatenate([p[0] for p in parts])
         total = None
         for idx, rates in parts:
             np.add.at(buf, idx, rates)
-            part = buf[every]
+            part = buf.take(every)
             buf[idx] = 0.0
             total = part if total is None else np.add(total, part, out=total)
         return np.split(total, np.cumsum([len(p[0]) for p in parts])[:-1])

@@ -96,6 +96,12 @@ class Sensor:
         c = self.C(x, p)
         return c * c / self.noise(x)
 
+    @property
+    def rate_level(self) -> float | None:
+        """The one positive value :meth:`information_rate` takes (it is that or 0 everywhere), or None
+        when the rate varies."""
+        return None
+
 
 def _sqdist(x, p):
     """Squared planar distance between the position ``x[..., :2]`` and points ``p[..., :2]``."""
@@ -131,6 +137,14 @@ class DiskFootprint(Sensor):
             d2 = _sqdist(x, p)
             return indicator(d2 <= self.radius**2, self.gain * self.gain / self.noise.R, d2)
         return super().information_rate(x, p)
+
+    @property
+    def rate_level(self) -> float | None:
+        """``gain^2 / R`` with a constant ``R`` (the disk's rate is that or 0), else None (also for a
+        subclass with its own :meth:`information_rate`)."""
+        if isinstance(self.noise, ConstantNoise) and type(self).information_rate is DiskFootprint.information_rate:
+            return self.gain * self.gain / self.noise.R
+        return None
 
 
 @dataclass(frozen=True)

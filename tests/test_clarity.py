@@ -295,3 +295,38 @@ def test_exact_step_is_bitwise_the_plain_formula_in_range(q0, gamma, Q, dt):
     assert C.clarity_step(q0, gamma, Q, dt) == (q0 + gain) / (1.0 + gain + Q * tau * q0)
     assert C.clarity_step(q0, 0.0, Q, dt) == C.clarity_decay(q0, Q, dt)
     assert C.information_rate(math.sqrt(gamma), Q) == math.sqrt(gamma) * math.sqrt(gamma) / Q
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(extreme, min_size=1, max_size=5), st.floats(0.0, 5.0), st.floats(0.0, 2.0), st.integers(0, 2**32 - 1),
+       st.sampled_from([np.float64, np.float32]))
+def test_exact_step_at_a_few_rate_levels_is_bitwise_the_cellwise_step(values, Q, dt, seed, dtype):
+    # levels=(values, which) evaluates tau at the levels only: the same numbers as tau cell by cell
+    rng = np.random.default_rng(seed)
+    which = rng.integers(0, len(values), 300)
+    q = rng.uniform(0.0, 1.0, 300).astype(dtype)
+    gamma = np.asarray(values)[which]
+    with np.errstate(over="ignore"):  # gamma tau overflows for the largest rates, and is capped
+        plain = C.clarity_step(q, gamma, Q, dt)
+        np.testing.assert_array_equal(C.clarity_step(q, gamma, Q, dt, levels=(values, which)), plain)
+        np.testing.assert_array_equal(C.clarity_step(q, gamma, Q, dt, levels=(values, which.astype(np.int8))), plain)
+
+
+@pytest.mark.parametrize("levels", [False, True])
+@pytest.mark.parametrize("shape", [(C.STEP_BLOCK + 1,), (3, 40, 70), (2 * C.STEP_BLOCK,)])
+def test_a_large_step_in_blocks_is_bitwise_the_whole_step(shape, levels):
+    # arrays over STEP_BLOCK elements are stepped block by block: the numbers of one whole-array step
+    rng = np.random.default_rng(len(shape))
+    n = int(np.prod(shape))
+    values = np.array([0.0, 0.7, 3.1])
+    which = rng.integers(0, 3, shape)
+    q, gamma, Q = rng.uniform(0, 1, shape).astype(np.float32), values[which], rng.uniform(0, 0.2, shape)
+    lv = (values, which) if levels else None
+    whole = np.concatenate([C.clarity_step(q.reshape(-1)[i:i + 100], gamma.reshape(-1)[i:i + 100], Q.reshape(-1)[i:i + 100], 0.1)
+                            for i in range(0, n, 100)]).reshape(shape)  # small pieces: never blocked
+    for Qa in (Q, 0.03):
+        ref = whole if Qa is Q else np.concatenate([C.clarity_step(q.reshape(-1)[i:i + 100], gamma.reshape(-1)[i:i + 100], 0.03, 0.1)
+                                                    for i in range(0, n, 100)]).reshape(shape)
+        out = C.clarity_step(q, gamma, Qa, 0.1, lv)
+        assert out.shape == shape and out.dtype == np.float64
+        np.testing.assert_array_equal(out, ref)

@@ -111,3 +111,42 @@ def test_overlapping_windows_of_several_sensors_sum_their_rates_in_order(dtype):
         np.testing.assert_array_equal(idx // (30 * 25), rows[k])
     again = fuse_clarity_map(q, Q, sensing[::-1], grid, 0.1)  # the scratch sums start from zero again
     np.testing.assert_allclose(again, out, rtol=1e-6 if dtype == np.float32 else 1e-13, atol=0)
+
+
+class _CellwiseDisk(DiskFootprint):
+    """The disk with the base class's rate: its ``rate_level`` is None, so the step evaluates ``tau`` cell
+    by cell (the reference of the rate-level path)."""
+
+    def information_rate(self, x, p):
+        return super().information_rate(x, p)
+
+
+def test_rate_level_is_the_disks_one_rate_or_none():
+    from clarity_gym.sensing import AltitudeNoise
+
+    assert DiskFootprint(0.1, 1.5, ConstantNoise(0.5)).rate_level == 1.5 * 1.5 / 0.5
+    assert DiskFootprint(0.1, 1.0, AltitudeNoise()).rate_level is None
+    assert _CellwiseDisk(0.1, 1.0, ConstantNoise(0.5)).rate_level is None
+    assert GaussianFootprint(0.05, 1.0, 4.0, ConstantNoise(0.5)).rate_level is None
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("B", [1, 7])
+@pytest.mark.parametrize("decay_map", [False, True])
+def test_the_disks_rate_level_path_is_bitwise_the_cellwise_step(dtype, B, decay_map):
+    """One robot per map (update_clarity_map) and robots bunched on shared maps (fuse_clarity_map, up to 6
+    robots on a cell): the same maps as with the rates' tau taken cell by cell."""
+    grid = Grid((30, 25))
+    rng = np.random.default_rng(B)
+    disk, plain = DiskFootprint(0.12, 1.3, ConstantNoise(0.7)), _CellwiseDisk(0.12, 1.3, ConstantNoise(0.7))
+    q = rng.uniform(0, 1, (B, 30, 25)).astype(dtype)
+    Q = rng.uniform(0, 0.3, q.shape) if decay_map else 0.02
+    x = rng.uniform(-0.05, 1.05, (B, 2))
+    np.testing.assert_array_equal(update_clarity_map(q, Q, x, disk, grid, 0.1), update_clarity_map(q, Q, x, plain, grid, 0.1))
+    rows = rng.integers(0, B, 6 * B)
+    xs = x[rows] + rng.uniform(-0.05, 0.05, (len(rows), 2))
+    fused = fuse_clarity_map(q, Q, [(xs, disk, rows)], grid, 0.1)
+    np.testing.assert_array_equal(fused, fuse_clarity_map(q, Q, [(xs, plain, rows)], grid, 0.1))
+    one = np.arange(B)  # one robot per map: every seen cell's rate is the robot's
+    np.testing.assert_array_equal(fuse_clarity_map(q, Q, [(x, disk, one)], grid, 0.1),
+                                  fuse_clarity_map(q, Q, [(x, plain, one)], grid, 0.1))

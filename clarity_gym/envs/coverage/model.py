@@ -374,7 +374,7 @@ def coverage_metrics(q, q_target, t) -> dict:
         return {"mean_deficit": deficit, "mean_error": error, "fraction_at_target": 1.0 - below / n, "t": t}
     below = (d > 0).view(np.uint8).sum(1, dtype=np.int32)  # the count of d > 0 (cheaper than summing bools)
     error = d.sum(1) / -n
-    deficit = np.maximum(d, 0.0, out=d).sum(1) / n  # d is a temporary: clamp it in place
+    deficit = np.maximum(d, d.dtype.type(0), out=d).sum(1) / n  # d is a temporary: clamp it in place (a zero of its dtype is the faster loop)
     if d.dtype != np.float64:
         error, deficit = error.astype(np.float64), deficit.astype(np.float64)
     return {"mean_deficit": deficit, "mean_error": error, "fraction_at_target": 1.0 - below / n, "t": t}
