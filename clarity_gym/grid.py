@@ -209,7 +209,7 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
         win = (arange_like(B, rows)[:, None, None], rows[:, :, None], cols[:, None, :])
     gamma = sensor.information_rate(x[:, None, None, :], pts)  # (B, wx, wy)
     level = getattr(sensor, "rate_level", None)
-    if level is not None and xp is np:  # the rate is 0 or level: tau at those two values
+    if level is not None and xp is np and gamma.size >= _LEVELS_MIN:  # the rate is 0 or level: tau at those two
         level = ((0.0, level), (gamma > 0).view(np.int8))
     else:
         level = None
@@ -400,12 +400,16 @@ def _fuse_numpy(q, Q, sensing, grid: Grid, dt, return_seen: bool = False, return
     return out, seen, [(q_at[c], new[c]) for c in _entry_slices(seen)]
 
 
+#: numpy: the fewest cells for which tau is taken at the rate levels (below it, cell by cell is as cheap).
+_LEVELS_MIN = 512
+
+
 def _fused_levels(sensing, shared: bool, rate):
     """``(values, which)`` of :func:`~clarity_gym.clarity.clarity_step` for the fused rates ``rate`` of
     one entry of robots with one :attr:`~clarity_gym.sensing.Sensor.rate_level` ``c``, else None. A cell
     seen by ``m`` robots has the rate ``c`` added ``m`` times in order from 0 (:func:`_summed_rates`), which
     is ``values[m]``; ``m = rint(rate / c)`` (exact: the sum is within ``m`` roundings of ``m c``)."""
-    if len(sensing) != 1:
+    if len(sensing) != 1 or len(rate) < _LEVELS_MIN:
         return None
     x, sensor, _ = sensing[0]
     c = getattr(sensor, "rate_level", None)

@@ -131,11 +131,15 @@ def test_rate_level_is_the_disks_one_rate_or_none():
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-@pytest.mark.parametrize("B", [1, 7])
+@pytest.mark.parametrize("B", [1, 7, 40])
 @pytest.mark.parametrize("decay_map", [False, True])
-def test_the_disks_rate_level_path_is_bitwise_the_cellwise_step(dtype, B, decay_map):
+def test_the_disks_rate_level_path_is_bitwise_the_cellwise_step(dtype, B, decay_map, monkeypatch):
     """One robot per map (update_clarity_map) and robots bunched on shared maps (fuse_clarity_map, up to 6
-    robots on a cell): the same maps as with the rates' tau taken cell by cell."""
+    robots on a cell): the same maps as with the rates' tau taken cell by cell (the level path for windows
+    of every size here)."""
+    import clarity_gym.grid as G
+
+    monkeypatch.setattr(G, "_LEVELS_MIN", 1 if B < 40 else G._LEVELS_MIN)
     grid = Grid((30, 25))
     rng = np.random.default_rng(B)
     disk, plain = DiskFootprint(0.12, 1.3, ConstantNoise(0.7)), _CellwiseDisk(0.12, 1.3, ConstantNoise(0.7))
