@@ -195,9 +195,10 @@ def clarity_step(q, gamma, Q, dt, levels=None):
     On numpy, operands of one shape larger than :data:`STEP_BLOCK` elements are stepped block by block (the
     same numbers: the step is elementwise), so that its temporaries stay small.
     """
-    blocked = _step_blocks(q, gamma, Q, dt, levels)
-    if blocked is not None:
-        return blocked
+    if type(q) is np.ndarray and q.size > STEP_BLOCK:
+        blocked = _step_blocks(q, gamma, Q, dt, levels)
+        if blocked is not None:
+            return blocked
     Qh, dth = _host(Q), _host(dt)
     if Qh is None or dth is None:
         xp, q, gamma, Q, dt = coerce(q, gamma, Q, dt)
@@ -235,23 +236,23 @@ STEP_BLOCK = 8192
 
 
 def _step_blocks(q, gamma, Q, dt, levels):
-    """:func:`clarity_step` of numpy operands of one C-contiguous shape (or scalars) of more than
+    """:func:`clarity_step` of numpy operands of ``q``'s C-contiguous shape (or scalars) of more than
     :data:`STEP_BLOCK` elements, block by block along the flattened cells; None for any other operands."""
-    parts = [a for a in (q, gamma, Q, dt, None if levels is None else levels[1]) if isinstance(a, np.ndarray) and a.ndim]
-    if not parts or parts[0].size <= STEP_BLOCK or not all(type(a) is np.ndarray for a in (q, gamma)):
+    if type(q) is not np.ndarray or type(gamma) is not np.ndarray or q.size <= STEP_BLOCK:
         return None
-    shape = parts[0].shape
+    parts = [a for a in (q, gamma, Q, dt, None if levels is None else levels[1]) if isinstance(a, np.ndarray) and a.ndim]
+    shape = q.shape
     if any(a.shape != shape or not a.flags.c_contiguous for a in parts):
         return None
     flat = [a.reshape(-1) if isinstance(a, np.ndarray) and a.ndim else a for a in (q, gamma, Q, dt)]
     which = None if levels is None else levels[1].reshape(-1)
     out = None
-    for i in range(0, parts[0].size, STEP_BLOCK):
+    for i in range(0, q.size, STEP_BLOCK):
         cut = slice(i, i + STEP_BLOCK)
         block = [a[cut] if isinstance(a, np.ndarray) and a.ndim else a for a in flat]
         step = clarity_step(*block, None if levels is None else (levels[0], which[cut]))
         if out is None:
-            out = np.empty(parts[0].size, step.dtype)
+            out = np.empty(q.size, step.dtype)
         out[cut] = step
     return out.reshape(shape)
 
