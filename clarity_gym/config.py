@@ -60,14 +60,17 @@ def check_number(key: str, value, *, low=None, high=None, low_open=False, high_o
     """``value`` as a plain ``int`` (an integer type) or ``float``; ``ValueError`` naming ``key`` unless it is
     a finite real number (Python or numpy; not a bool, not complex) in the given range. ``allow_inf``: ``+inf``
     passes too (whatever ``high``)."""
-    if isinstance(value, numbers.Complex) and not isinstance(value, numbers.Real):
-        raise ValueError(f"config key {key!r} must be a real number, got the complex number {value!r}")
-    v = None
-    if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
-        try:
-            v = int(value) if isinstance(value, numbers.Integral) else float(value)
-        except (OverflowError, ValueError):
-            v = None
+    if type(value) is float or type(value) is int:  # the common case, without the abstract-class checks
+        v = value
+    else:
+        if isinstance(value, numbers.Complex) and not isinstance(value, numbers.Real):
+            raise ValueError(f"config key {key!r} must be a real number, got the complex number {value!r}")
+        v = None
+        if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
+            try:
+                v = int(value) if isinstance(value, numbers.Integral) else float(value)
+            except (OverflowError, ValueError):
+                v = None
     if allow_inf and v == math.inf:
         return v
     ok = v is not None and (isinstance(v, int) or math.isfinite(v))

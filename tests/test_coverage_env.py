@@ -266,3 +266,29 @@ def test_make_in_a_fresh_process_without_import():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "(2500,)"
+
+
+@pytest.mark.parametrize("shape,bounds", [((32, 32), ((0.0, 1.0), (0.0, 1.0))), ((17, 40), ((-3.0, 2.0), (1.0, 9.0)))])
+def test_random_maps_are_the_bumps_formula_cell_by_cell(shape, bounds):
+    """random_blobs and hotspots: the largest of the drawn Gaussian bumps at every cell centre, bitwise the
+    per-cell formula with the draws in order (centre, width, peak per bump)."""
+    from clarity_gym.envs.coverage.generator import hotspots, random_blobs
+    from clarity_gym.grid import Grid
+
+    grid = Grid(shape, bounds)
+    c, lo, hi = grid.centers(), grid.low, grid.high
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        k = int(rng.integers(2, 6))
+        q = np.full(shape, 0.05)
+        for _ in range(k):
+            mu, sd = rng.uniform(lo, hi), rng.uniform(0.08, 0.25) * (hi[0] - lo[0])
+            q = np.maximum(q, rng.uniform(0.0, 0.8) * np.exp(-0.5 * ((c - mu) ** 2).sum(-1) / sd**2))
+        np.testing.assert_array_equal(random_blobs(grid, seed), np.clip(q, 0.0, 1.0))
+        rng = np.random.default_rng(seed)
+        k = int(rng.integers(1, 4))
+        Q = np.zeros(shape)
+        for _ in range(k):
+            mu, sd = rng.uniform(lo, hi), rng.uniform(0.08, 0.2) * (hi[0] - lo[0])
+            Q = np.maximum(Q, rng.uniform(0.5, 1.5) * np.exp(-0.5 * ((c - mu) ** 2).sum(-1) / sd**2))
+        np.testing.assert_array_equal(hotspots(grid, seed), 0.02 + Q)

@@ -71,15 +71,27 @@ def random_blobs(grid: Grid, rng=None, n_blobs=(2, 5), low=0.0, high=0.8, width=
     base = check_number("base", base, low=0, high=1)
     rng = np.random.default_rng(rng)
     k = int(rng.integers(n_blobs[0], n_blobs[1] + 1))
-    c = grid.centers()
-    lo, hi = grid.low, grid.high
-    q = np.full(grid.shape, base)
+    return np.clip(_max_of_bumps(grid, rng, k, width, (low, high), np.full(grid.shape, base)), 0.0, 1.0)
+
+
+def _max_of_bumps(grid: Grid, rng, k: int, width, peak, out) -> np.ndarray:
+    """``out`` raised cell by cell to the largest of ``k`` Gaussian bumps ``p exp(-|c - mu|^2 / (2 sd^2))``
+    over the cell centres ``c``, each drawn from ``rng`` in turn: centre ``mu`` uniform in the domain, ``sd``
+    uniform in ``width`` (domain units of x), peak ``p`` uniform in ``peak``. The squared distance is the
+    two axes' squares added (the grid is a product of its axes)."""
+    ax, ay = grid._axes
+    (x_lo, x_hi), (y_lo, y_hi) = grid.bounds
     for _ in range(k):
-        mu = rng.uniform(lo, hi)
-        sd = rng.uniform(*width) * (hi[0] - lo[0])
-        peak = rng.uniform(low, high)
-        q = np.maximum(q, peak * np.exp(-0.5 * ((c - mu) ** 2).sum(-1) / sd**2))
-    return np.clip(q, 0.0, 1.0)
+        # rng.uniform(grid.low, grid.high) as two scalar draws: the same numbers, without array arguments' cost
+        mu0, mu1 = rng.uniform(x_lo, x_hi), rng.uniform(y_lo, y_hi)
+        sd = rng.uniform(*width) * (x_hi - x_lo)
+        p = rng.uniform(*peak)
+        d0, d1 = ax - mu0, ay - mu1
+        d2 = np.add.outer(d0 * d0, d1 * d1)
+        d2 *= -0.5
+        d2 /= sd**2
+        np.maximum(out, p * np.exp(d2, out=d2), out=out)
+    return out
 
 
 TARGETS = {"strips": strips, "uniform": uniform, "random": random_blobs}
@@ -123,15 +135,7 @@ def hotspots(grid: Grid, rng=None, base=0.02, peak=(0.5, 1.5), n_spots=(1, 3), w
     width = _interval("width", width, low=MIN_SCALE, high=MAX_SCALE)
     rng = np.random.default_rng(rng)
     k = int(rng.integers(n_spots[0], n_spots[1] + 1))
-    c = grid.centers()
-    lo, hi = grid.low, grid.high
-    bump = np.zeros(grid.shape)
-    for _ in range(k):
-        mu = rng.uniform(lo, hi)
-        sd = rng.uniform(*width) * (hi[0] - lo[0])
-        top = rng.uniform(*peak)
-        bump = np.maximum(bump, top * np.exp(-0.5 * ((c - mu) ** 2).sum(-1) / sd**2))
-    return base + bump
+    return base + _max_of_bumps(grid, rng, k, width, peak, np.zeros(grid.shape))
 
 
 DECAYS = {"hotspots": hotspots}
