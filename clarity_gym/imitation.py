@@ -130,21 +130,23 @@ def _flatten(features: dict, actions: np.ndarray) -> dict:
 
 
 def train_dagger(env_id: str, expert, out, settings: DaggerSettings, *, env_kwargs: dict | None = None,
-                 base=None, seed: int = 0, resume: bool = False, progress: bool = True, threads: int = 1) -> DaggerResult:
+                 base=None, seed: int = 0, resume: bool = False, progress: bool = True, threads: int = 1,
+                 expert_checked: bool = False) -> DaggerResult:
     """Train a :class:`~clarity_gym.team_net.TeamNet` by DAgger on ``expert`` (see the module docstring);
     with ``base`` (a team policy object; ``settings.base`` its spec) a residual net on it. torch runs on
-    ``threads`` threads meanwhile (one is fastest for a net this small), restored after."""
+    ``threads`` threads meanwhile (one is fastest for a net this small), restored after.
+    ``expert_checked``: the caller has run :func:`check_expert` on these arguments (it is not run again)."""
     import torch
 
     before = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
-        return _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume, progress)
+        return _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume, progress, expert_checked)
     finally:
         torch.set_num_threads(before)
 
 
-def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume, progress) -> DaggerResult:
+def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume, progress, expert_checked) -> DaggerResult:
     import gymnasium as gym
     import torch
     from ._progress import progress_bar
@@ -168,7 +170,8 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
     torch.manual_seed(seed)
     if (base is None) != (settings.base is None):
         raise ValueError("a residual team net needs both its base policy object and the spec settings.base")
-    check_expert(env_id, expert, settings, env_kwargs)
+    if not expert_checked:
+        check_expert(env_id, expert, settings, env_kwargs)
     net = TeamNet(n_position=feats.n_position, width=settings.width, token=settings.token,
                   neighbours=settings.neighbours, residual=int(base is not None), choices=settings.choices)
     if resume and record.is_file():

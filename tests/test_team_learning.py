@@ -305,3 +305,16 @@ def test_committed_team_net_beats_lloyd_on_test_seeds():
             total += info["mean_deficit"]
         score[spec] = total.mean() / 100
     assert score[f"team-net:{model}"] < 0.95 * score["team-lloyd"]
+
+
+def test_an_expert_checked_by_the_caller_is_not_probed_again(tmp_path, monkeypatch):
+    """The command checks the expert before its other checks and passes ``expert_checked=True``: one probe."""
+    import clarity_gym.imitation as imitation
+
+    calls = []
+    monkeypatch.setattr(imitation, "check_expert", lambda *a, **k: calls.append(a))
+    lloyd = make_policy("team-lloyd", gym.make(ENV))
+    train_dagger(ENV, lloyd, tmp_path / "a", _settings(rounds=1), progress=False, expert_checked=True)
+    assert calls == []
+    train_dagger(ENV, lloyd, tmp_path / "b", _settings(rounds=1), progress=False)
+    assert len(calls) == 1

@@ -159,7 +159,7 @@ def _dagger(args, out: Path) -> int:
         if args.save_to is not None:
             check_out_dir(args.save_to.parent, "--save-to's folder")
         result = train_dagger(args.env, expert, out, settings, env_kwargs=env_kwargs, base=base, seed=args.seed,
-                              resume=args.resume, progress=not args.no_progress)
+                              resume=args.resume, progress=not args.no_progress, expert_checked=True)
     except (ValueError, TypeError) as e:
         return fail(e)
     except OSError as e:
