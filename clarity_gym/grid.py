@@ -216,7 +216,8 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
     if xp is np and B > 1 and q.flags.c_contiguous and out.flags.c_contiguous:
         # the window's cells as flat indices: take/put are several times cheaper than 3-axis indexing
         nx, ny = grid.shape
-        flat = (np.arange(B) * (nx * ny) + rows[:, 0] * ny + cols[:, 0])[:, None, None] + grid._window_constants(r)[5].reshape(wx, wy)
+        corner = np.arange(B) * (nx * ny) + rows[:, 0] * ny + cols[:, 0]  # cell (i0, j0) of map b
+        flat = corner[:, None, None] + grid._window_constants(r)[5].reshape(wx, wy)
         Q_win = Q
         if Q_is_map:
             Q_win = Q.reshape(-1).take(flat) if Q.flags.c_contiguous else Q[win]
