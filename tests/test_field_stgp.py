@@ -224,3 +224,19 @@ def test_stgp_rejects_bad_state_and_normals():
         truth.advance(np.zeros((2, 6, 5)), z[:, :-1])
     with pytest.raises(ValueError, match="z must have shape"):
         truth.initial(z[0])
+
+
+@pytest.mark.parametrize("B", [3, 40])
+@pytest.mark.parametrize("rate", ["map", "shared map", "number"])
+def test_advance_by_rows_is_bitwise_the_whole_batch_formula(B, rate):
+    # dt_over_tau per env: the AR(1) step over row blocks is the formula over the whole batch, bitwise
+    grid = Grid((32, 32))
+    truth = STGPTruth(grid, 0.1, 0.2)
+    rng = np.random.default_rng(B)
+    m, z = rng.standard_normal((B, 32, 32)), rng.standard_normal((B, truth.n_normals))
+    x = {"map": rng.uniform(0, 0.2, (B, 32, 32)), "shared map": rng.uniform(0, 0.2, (32, 32)), "number": 0.05}[rate]
+    s = rng.uniform(0.5, 2.0, (B, 1, 1))
+    whole = np.exp(-x) * m + (np.sqrt(-np.expm1(-2.0 * x)) * s) * truth.sampler.transform(z)
+    out = truth.advance(m, z, dt_over_tau=x, scale=s)
+    assert out.shape == (B, 32, 32) and out.dtype == np.float64
+    np.testing.assert_array_equal(out, whole)
