@@ -15,8 +15,10 @@ network flies the validation seeds; the best round's network is ``model.safetens
 The expert is a ready policy object of the usual contract on the team ``dict`` observation (the command line
 resolves it from a spec, e.g. ``team-rollout``). Everything written is whole at every moment: each round's
 data (``data/round_R.npz``), network (``checkpoints/round_R.safetensors``) and ``dagger.json`` (settings,
-every round's losses and validation score); ``resume`` continues from the last finished round (the optimiser
-restarts). Ctrl-C and SIGTERM stop between steps; the finished rounds stay.
+every round's losses and validation score), and the optimiser's and generator's state after it
+(``checkpoints/round_R.trainer.safetensors``); ``resume`` continues from the last finished round exactly as
+the run would have gone on (a round without its trainer file restarts both). Ctrl-C and SIGTERM stop between
+steps; the finished rounds stay.
 """
 
 from __future__ import annotations
@@ -205,6 +207,8 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
     opt = torch.optim.Adam(net.parameters(), lr=settings.learning_rate)
     rng = np.random.default_rng(seed)
     start = len(state["rounds"])
+    if start and _trainer_path(out, start - 1).is_file():  # the optimiser and generator as the round left them
+        _load_trainer(_trainer_path(out, start - 1), opt, rng)
     total = (settings.rounds - start) * n_steps * 2
     bar = progress_bar(total=total, unit="step", dynamic_ncols=True, disable=not bars_shown(progress), desc="dagger")
     interrupted, stopped_by = False, None
@@ -230,6 +234,7 @@ def _train_dagger(env_id, expert, out, settings, env_kwargs, base, seed, resume,
                     np.savez(out / "data" / f"round_{r}.npz", **rows)
                     save_team_net(net, out / "checkpoints" / f"round_{r}.safetensors", env_id=env_id, env_kwargs=env_kwargs,
                                   base=settings.base, extra={"round": r})
+                    _save_trainer(_trainer_path(out, r), opt, rng)
                     best = min([x["val_mean_deficit"] for x in state["rounds"]], default=math.inf)
                     if score < best:
                         save_team_net(net, out / "model.safetensors", env_id=env_id, env_kwargs=env_kwargs,
@@ -363,6 +368,68 @@ def _validate(env, net, base, feats, settings, n_steps, tick) -> float:
         total = total + np.asarray(info["mean_deficit"], dtype=np.float64)
         tick(1)
     return float(np.mean(total / n_steps))
+
+
+_TRAINER = "clarity_gym.dagger_trainer"
+
+
+def _trainer_path(out: Path, r: int) -> Path:
+    return out / "checkpoints" / f"round_{r}.trainer.safetensors"
+
+
+def _save_trainer(path: Path, opt, rng) -> None:
+    """After a round: the Adam moments and step counts of every parameter (tensors) and the numpy
+    generator's PCG64 state (four integers in the header), so that a resumed run continues exactly."""
+    from safetensors.torch import save_file
+
+    tensors = {}
+    for i, p in enumerate(opt.param_groups[0]["params"]):
+        st = opt.state.get(p)
+        if st:
+            tensors[f"step.{i}"] = st["step"].detach().cpu().reshape(1).clone()
+            for key in ("exp_avg", "exp_avg_sq"):
+                tensors[f"{key}.{i}"] = st[key].detach().cpu().clone().contiguous()
+    g = rng.bit_generator.state
+    header = {"version": 1, "rng": [g["state"]["state"], g["state"]["inc"], g["has_uint32"], g["uinteger"]]}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata={_TRAINER: json.dumps(header)})
+    tmp.replace(path)
+
+
+def _load_trainer(path: Path, opt, rng) -> None:
+    """Set ``opt`` and ``rng`` from :func:`_save_trainer`'s file; ``ValueError`` naming it unless every
+    tensor fits its parameter and the generator state is four integers in PCG64's ranges."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    bad = f"{path}: not a dagger trainer state of this network"
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            header = json.loads((f.metadata() or {})[_TRAINER])
+        tensors = load_file(str(path))
+    except Exception:  # noqa: BLE001 - any unreadable file is the same error
+        raise ValueError(bad) from None
+    g = header.get("rng") if isinstance(header, dict) and header.get("version") == 1 else None
+    limits = (2**128, 2**128, 2, 2**32)
+    if not (isinstance(g, list) and len(g) == 4 and all(type(v) is int and 0 <= v < hi for v, hi in zip(g, limits)) and g[1] % 2):
+        raise ValueError(f"{bad} (its generator state)")
+    params = opt.param_groups[0]["params"]
+    state = {}
+    for i, p in enumerate(params):
+        got = [tensors.pop(f"{key}.{i}", None) for key in ("step", "exp_avg", "exp_avg_sq")]
+        if all(t is None for t in got):
+            continue
+        step, m, v = got
+        if step is None or m is None or v is None or step.shape != (1,) or m.shape != p.shape or v.shape != p.shape \
+                or not all(t.dtype == p.dtype for t in (step, m, v)):
+            raise ValueError(f"{bad} (parameter {i})")
+        state[i] = {"step": step.reshape(()), "exp_avg": m, "exp_avg_sq": v}
+    if tensors:
+        raise ValueError(f"{bad} (unknown tensors {sorted(tensors)[:3]})")
+    sd = opt.state_dict()
+    sd["state"] = state
+    opt.load_state_dict(sd)
+    rng.bit_generator.state = {"bit_generator": "PCG64", "state": {"state": g[0], "inc": g[1]}, "has_uint32": g[2], "uinteger": g[3]}
 
 
 def _read_round(path: Path) -> dict:

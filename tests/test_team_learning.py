@@ -10,6 +10,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import clarity_gym  # noqa: F401
 from agents import make_policy
@@ -318,3 +319,25 @@ def test_an_expert_checked_by_the_caller_is_not_probed_again(tmp_path, monkeypat
     assert calls == []
     train_dagger(ENV, lloyd, tmp_path / "b", _settings(rounds=1), progress=False)
     assert len(calls) == 1
+
+
+def test_a_resumed_run_goes_on_exactly_as_an_uninterrupted_one(tmp_path):
+    """Each round keeps the optimiser's and the generator's state: 1 round then --resume to 3 gives the
+    networks, losses and scores of 3 rounds at once, bitwise; a bad trainer file is a ValueError naming it."""
+    from safetensors.torch import load_file
+
+    expert = make_policy("team-lloyd", gym.make(ENV))
+    kw = dict(beta0=0.5)  # rounds 1 and 2 mix the net's moves in, drawn from the generator
+    whole = train_dagger(ENV, expert, tmp_path / "whole", _settings(rounds=3, **kw), progress=False)
+    train_dagger(ENV, expert, tmp_path / "parts", _settings(rounds=1, **kw), progress=False)
+    parts = train_dagger(ENV, expert, tmp_path / "parts", _settings(rounds=3, **kw), resume=True, progress=False)
+    for a, b in zip(whole.history, parts.history):
+        assert {k: v for k, v in a.items() if not k.endswith("cpu_s")} == {k: v for k, v in b.items() if not k.endswith("cpu_s")}
+    for r in range(3):
+        wa = load_file(str(tmp_path / "whole" / "checkpoints" / f"round_{r}.safetensors"))
+        wb = load_file(str(tmp_path / "parts" / "checkpoints" / f"round_{r}.safetensors"))
+        assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+    trainer = tmp_path / "parts" / "checkpoints" / "round_2.trainer.safetensors"
+    trainer.write_bytes(b"not a safetensors file")
+    with pytest.raises(ValueError, match="trainer"):
+        train_dagger(ENV, expert, tmp_path / "parts", _settings(rounds=4, **kw), resume=True, progress=False)
