@@ -403,6 +403,10 @@ def _load_trainer(path: Path, opt, rng) -> None:
     from safetensors.torch import load_file
 
     bad = f"{path}: not a dagger trainer state of this network"
+    params = opt.param_groups[0]["params"]
+    most = 2 * sum(p.numel() * p.element_size() for p in params) + 4096 * (len(params) + 1)  # moments, steps, header
+    if path.stat().st_size > most:
+        raise ValueError(f"{bad} (its {path.stat().st_size} bytes exceed the {most} its state can take)")
     try:
         with safe_open(str(path), framework="pt") as f:
             header = json.loads((f.metadata() or {})[_TRAINER])
@@ -413,7 +417,6 @@ def _load_trainer(path: Path, opt, rng) -> None:
     limits = (2**128, 2**128, 2, 2**32)
     if not (isinstance(g, list) and len(g) == 4 and all(type(v) is int and 0 <= v < hi for v, hi in zip(g, limits)) and g[1] % 2):
         raise ValueError(f"{bad} (its generator state)")
-    params = opt.param_groups[0]["params"]
     state = {}
     for i, p in enumerate(params):
         got = [tensors.pop(f"{key}.{i}", None) for key in ("step", "exp_avg", "exp_avg_sq")]

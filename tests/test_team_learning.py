@@ -341,3 +341,6 @@ def test_a_resumed_run_goes_on_exactly_as_an_uninterrupted_one(tmp_path):
     trainer.write_bytes(b"not a safetensors file")
     with pytest.raises(ValueError, match="trainer"):
         train_dagger(ENV, expert, tmp_path / "parts", _settings(rounds=4, **kw), resume=True, progress=False)
+    trainer.write_bytes(bytes(50_000_000))  # larger than any state of this net: refused before it is read
+    with pytest.raises(ValueError, match="exceed"):
+        train_dagger(ENV, expert, tmp_path / "parts", _settings(rounds=4, **kw), resume=True, progress=False)
