@@ -213,15 +213,23 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
         level = ((0.0, level), (gamma > 0).view(np.int8))
     else:
         level = None
-    if xp is np and B > 1 and q.flags.c_contiguous and out.flags.c_contiguous:
-        # the window's cells as flat indices: take/put are several times cheaper than 3-axis indexing
+    if B > 1 and ((q.flags.c_contiguous and out.flags.c_contiguous) if xp is np else B * wx * wy >= 4096):
+        # the window's cells as flat indices: take/put (numpy) and index_select/index_copy_ (torch) are
+        # several times cheaper than 3-axis indexing (on torch once the windows outweigh building the indices)
         nx, ny = grid.shape
-        corner = np.arange(B) * (nx * ny) + rows[:, 0] * ny + cols[:, 0]  # cell (i0, j0) of map b
-        flat = corner[:, None, None] + grid._window_constants(r)[5].reshape(wx, wy)
-        Q_win = Q
-        if Q_is_map:
-            Q_win = Q.reshape(-1).take(flat) if Q.flags.c_contiguous else Q[win]
-        out.reshape(-1)[flat] = clarity_step(q.reshape(-1).take(flat), gamma, Q_win, dt, level)
+        corner = arange_like(B, rows) * (nx * ny) + rows[:, 0] * ny + cols[:, 0]  # cell (i0, j0) of map b
+        flat = corner[:, None, None] + grid._window_constants(r, None if xp is np else q.device)[5].reshape(wx, wy)
+        if xp is np:
+            Q_win = Q
+            if Q_is_map:
+                Q_win = Q.reshape(-1).take(flat) if Q.flags.c_contiguous else Q[win]
+            out.reshape(-1)[flat] = clarity_step(q.reshape(-1).take(flat), gamma, Q_win, dt, level)
+            return (out, win, gamma) if return_rates else out
+        at = flat.reshape(-1)
+        out = out.contiguous()
+        Q_win = Q.reshape(-1).index_select(0, at).reshape(flat.shape) if Q_is_map and Q.is_contiguous() else (Q[win] if Q_is_map else Q)
+        step = clarity_step(q.reshape(-1).index_select(0, at).reshape(flat.shape), gamma, Q_win, dt, level)
+        out.reshape(-1).index_copy_(0, at, step.reshape(-1).to(out.dtype))
         return (out, win, gamma) if return_rates else out
     step = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt, level)
     out[win] = step if xp is np else step.to(out.dtype)  # numpy casts on assignment; torch's index_put does not

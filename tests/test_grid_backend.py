@@ -50,9 +50,10 @@ SENSORS = {
 }
 
 
-@pytest.mark.parametrize("B", [1, 8])
+@pytest.mark.parametrize("B", [1, 8, 64])
 @pytest.mark.parametrize("sensor", SENSORS)
 def test_update_clarity_map_agrees_across_backends_and_dtypes(sensor, B):
+    """B = 64 takes the flat-index windows on torch too (over 4,096 window cells)."""
     grid, sensor = Grid((30, 30)), SENSORS[sensor]
     rng = np.random.default_rng(B)
     q, x = rng.uniform(size=(B, 30, 30)), rng.uniform(size=(B, 2))
@@ -100,3 +101,14 @@ def test_an_infinite_rate_senses_to_full_clarity():
     with np.errstate(over="ignore", invalid="ignore"):
         out = clarity_step(q, np.full(3, np.inf), 0.1, 0.1)
     np.testing.assert_array_equal(out, 1.0)
+
+
+@pytest.mark.parametrize("B", [1, 3])
+def test_a_window_of_over_4096_cells_steps_on_both_backends(B):
+    # one robot's window alone exceeds the torch flat-index threshold: one env slices, several gather
+    grid, sensor = Grid((200, 200)), DiskFootprint(0.3, 1.0, ConstantNoise(0.5))
+    assert grid.window(0.3)[0] ** 2 > 4096
+    rng = np.random.default_rng(B)
+    q, x = rng.uniform(size=(B, 200, 200)), rng.uniform(size=(B, 2))
+    ref = update_clarity_map(q, 0.01, x, sensor, grid, 0.1)
+    np.testing.assert_array_equal(update_clarity_map(torch.from_numpy(q), 0.01, torch.from_numpy(x), sensor, grid, 0.1).numpy(), ref)
