@@ -118,6 +118,41 @@ def astype_like(a, like):
     return a.to(like.dtype) if type(a).__module__.startswith("torch") else a.astype(like.dtype)
 
 
+#: numpy: the most elements per block of :func:`in_blocks` (64 KB of float64 per temporary). Larger
+#: temporaries are fresh memory from the allocator at every call (a page fault per 4 KB page).
+STEP_BLOCK = 8192
+
+
+def in_blocks(f, *operands):
+    """``f(*operands)`` for an elementwise ``f`` of numpy operands (arrays, scalars or None), evaluated over
+    blocks of at most :data:`STEP_BLOCK` elements of the broadcast result (the same numbers), so that its
+    temporaries stay small. The blocks cut the first axis longer than 1; an operand is cut along it where
+    it spans that axis and passed whole where it broadcasts. Other operands (a torch tensor) and results
+    of at most ``STEP_BLOCK`` elements take one call."""
+    arrays = [a for a in operands if isinstance(a, np.ndarray)]
+    if not arrays or any(not (a is None or isinstance(a, (np.ndarray, int, float, np.generic))) for a in operands):
+        return f(*operands)
+    shape = np.broadcast_shapes(*(a.shape for a in arrays))
+    if math.prod(shape) <= STEP_BLOCK:
+        return f(*operands)
+    axis = next(i for i, n in enumerate(shape) if n > 1)
+    k = max(1, STEP_BLOCK // math.prod(shape[axis + 1:]))
+
+    def cut(a, sl):  # a's part of the result's slice sl along axis (a aligned to the result's last axes)
+        if not isinstance(a, np.ndarray) or a.ndim < len(shape) - axis or a.shape[axis - len(shape)] == 1:
+            return a
+        return a[(slice(None),) * (a.ndim - len(shape) + axis) + (sl,)]
+
+    out = None
+    for i in range(0, shape[axis], k):
+        sl = slice(i, i + k)
+        part = np.asarray(f(*(cut(a, sl) for a in operands)))
+        if out is None:
+            out = np.empty(shape, part.dtype)
+        out[(slice(None),) * axis + (sl,)] = part
+    return out
+
+
 def to_numpy(a) -> np.ndarray:
     """``a`` as a numpy array (a torch tensor is detached and moved to the CPU)."""
     return a.detach().cpu().numpy() if type(a).__module__.startswith("torch") else np.asarray(a)

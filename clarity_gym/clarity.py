@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ._backend import clamp_max, clamp_min, coerce, float_limits, namespace
+from ._backend import STEP_BLOCK, clamp_max, clamp_min, coerce, float_limits, in_blocks, namespace
 from .integrators import rk4_step
 
 __all__ = [
@@ -192,13 +192,20 @@ def clarity_step(q, gamma, Q, dt, levels=None):
     scalar ``Q`` and ``dt`` on numpy ``tau`` is then evaluated at ``values`` only (the same numbers: every
     operation of ``tau`` is elementwise).
 
-    On numpy, operands of one shape larger than :data:`STEP_BLOCK` elements are stepped block by block (the
-    same numbers: the step is elementwise), so that its temporaries stay small.
+    On numpy, a ``q`` of more than :data:`~clarity_gym._backend.STEP_BLOCK` elements is stepped block by
+    block (:func:`~clarity_gym._backend.in_blocks`: the same numbers, as the step is elementwise), so that its
+    temporaries stay small.
     """
     if type(q) is np.ndarray and q.size > STEP_BLOCK:
-        blocked = _step_blocks(q, gamma, Q, dt, levels)
-        if blocked is not None:
-            return blocked
+        def step(q, gamma, Q, dt, which):  # the indices into the levels are cut with the cells
+            return _clarity_step(q, gamma, Q, dt, None if which is None else (levels[0], which))
+
+        return in_blocks(step, q, gamma, Q, dt, None if levels is None else levels[1])
+    return _clarity_step(q, gamma, Q, dt, levels)
+
+
+def _clarity_step(q, gamma, Q, dt, levels):
+    """:func:`clarity_step` in one call."""
     Qh, dth = _host(Q), _host(dt)
     if Qh is None or dth is None:
         xp, q, gamma, Q, dt = coerce(q, gamma, Q, dt)
@@ -228,33 +235,6 @@ def clarity_step(q, gamma, Q, dt, levels=None):
         b = Q * tau
         loss = clamp_max(b, float_limits(b)[0]) * q
     return (q + gain) / (1.0 + gain + loss)
-
-
-#: numpy: the elements per block of :func:`clarity_step` (64 KB of float64 per temporary). Larger
-#: temporaries are fresh memory from the allocator at every call (a page fault per 4 KB page).
-STEP_BLOCK = 8192
-
-
-def _step_blocks(q, gamma, Q, dt, levels):
-    """:func:`clarity_step` of numpy operands of ``q``'s C-contiguous shape (or scalars) of more than
-    :data:`STEP_BLOCK` elements, block by block along the flattened cells; None for any other operands."""
-    if type(q) is not np.ndarray or type(gamma) is not np.ndarray or q.size <= STEP_BLOCK:
-        return None
-    parts = [a for a in (q, gamma, Q, dt, None if levels is None else levels[1]) if isinstance(a, np.ndarray) and a.ndim]
-    shape = q.shape
-    if any(a.shape != shape or not a.flags.c_contiguous for a in parts):
-        return None
-    flat = [a.reshape(-1) if isinstance(a, np.ndarray) and a.ndim else a for a in (q, gamma, Q, dt)]
-    which = None if levels is None else levels[1].reshape(-1)
-    out = None
-    for i in range(0, q.size, STEP_BLOCK):
-        cut = slice(i, i + STEP_BLOCK)
-        block = [a[cut] if isinstance(a, np.ndarray) and a.ndim else a for a in flat]
-        step = clarity_step(*block, None if levels is None else (levels[0], which[cut]))
-        if out is None:
-            out = np.empty(q.size, step.dtype)
-        out[cut] = step
-    return out.reshape(shape)
 
 
 def clarity_decay(q, Q, dt):

@@ -219,17 +219,12 @@ def update_clarity_map(q, Q, x, sensor: Sensor, grid: Grid, dt, position=None, r
         nx, ny = grid.shape
         corner = arange_like(B, rows) * (nx * ny) + rows[:, 0] * ny + cols[:, 0]  # cell (i0, j0) of map b
         flat = corner[:, None, None] + grid._window_constants(r, None if xp is np else q.device)[5].reshape(wx, wy)
-        if xp is np:
-            Q_win = Q
-            if Q_is_map:
-                Q_win = Q.reshape(-1).take(flat) if Q.flags.c_contiguous else Q[win]
-            out.reshape(-1)[flat] = clarity_step(q.reshape(-1).take(flat), gamma, Q_win, dt, level)
-            return (out, win, gamma) if return_rates else out
-        at = flat.reshape(-1)
-        out = out.contiguous()
-        Q_win = Q.reshape(-1).index_select(0, at).reshape(flat.shape) if Q_is_map and Q.is_contiguous() else (Q[win] if Q_is_map else Q)
-        step = clarity_step(q.reshape(-1).index_select(0, at).reshape(flat.shape), gamma, Q_win, dt, level)
-        out.reshape(-1).index_copy_(0, at, step.reshape(-1).to(out.dtype))
+        if xp is not np:
+            out = out.contiguous()  # flat writes go through a view
+        Q_win = Q
+        if Q_is_map:
+            Q_win = _take(Q.reshape(-1), flat) if (Q.flags.c_contiguous if xp is np else Q.is_contiguous()) else Q[win]
+        _put(out.reshape(-1), flat, clarity_step(_take(q.reshape(-1), flat), gamma, Q_win, dt, level))
         return (out, win, gamma) if return_rates else out
     step = clarity_step(q[win], gamma, Q[win] if Q_is_map else Q, dt, level)
     out[win] = step if xp is np else step.to(out.dtype)  # numpy casts on assignment; torch's index_put does not
@@ -482,10 +477,20 @@ def _window_rates(grid: Grid, x, sensor, rows, cells):
 
 
 def _take(a, idx):
-    """``a[idx]`` of a 1-D ``a``; on torch by ``index_select`` (cheaper than advanced indexing)."""
+    """``a[idx]`` of a 1-D ``a`` for integer ``idx``, by ``take`` / ``index_select`` (cheaper than advanced
+    indexing)."""
     if isinstance(a, np.ndarray):
-        return a[idx]
+        return a.take(idx)
     return a.index_select(0, idx.reshape(-1)).reshape(idx.shape)
+
+
+def _put(a, idx, values):
+    """``a[idx] = values`` of a 1-D ``a`` (cast to its dtype) for integer ``idx`` without repeats; on torch
+    by ``index_copy_``."""
+    if isinstance(a, np.ndarray):
+        a[idx] = values
+    else:
+        a.index_copy_(0, idx.reshape(-1), values.reshape(-1).to(a.dtype))
 
 
 _SCRATCH = threading.local()  # per thread, kept: the zeroed float64 buffer of _summed_rates

@@ -330,3 +330,19 @@ def test_a_large_step_in_blocks_is_bitwise_the_whole_step(shape, levels):
         out = C.clarity_step(q, gamma, Qa, 0.1, lv)
         assert out.shape == shape and out.dtype == np.float64
         np.testing.assert_array_equal(out, ref)
+
+
+def test_in_blocks_cuts_the_first_long_axis_and_broadcasts_the_rest():
+    # operands spanning the cut axis are cut, the ones that broadcast (size-1 axes, fewer axes, scalars,
+    # None) pass whole: the result is bitwise one whole call, a torch operand takes one call
+    from clarity_gym._backend import in_blocks
+
+    rng = np.random.default_rng(0)
+    f = lambda a, b, c, d: np.sqrt(a * b + c) if d is None else a  # noqa: E731
+    for shape_a, shape_b, c in [((1, 300, 90), (90,), 0.5), ((40, 1, 500), (40, 7, 1), rng.uniform(size=(1, 7, 500))),
+                                ((C.STEP_BLOCK * 3 + 5,), (), 2.0)]:
+        a, b = rng.uniform(size=shape_a), rng.uniform(size=shape_b)
+        np.testing.assert_array_equal(in_blocks(f, a, b, c, None), f(a, b, c, None))
+    torch = pytest.importorskip("torch")
+    t = torch.ones(3)
+    assert in_blocks(lambda a, b: b, np.ones((1, 9000)), t) is t

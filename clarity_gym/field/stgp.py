@@ -23,7 +23,7 @@ import math
 import numpy as np
 import scipy.fft as sfft
 
-from ..clarity import STEP_BLOCK
+from .._backend import in_blocks
 from ..config import check_number
 from ..grid import Grid
 from .kernels import cell_correlation, check_kernel, check_positive, matern
@@ -251,7 +251,7 @@ class STGPTruth:
         if m.shape != want:
             raise ValueError(f"m must have shape {want} (B from z), got {m.shape}")
         if dt_over_tau is not None:
-            return _ar1_rows(m, self.sampler.transform(z), dt_over_tau, scale)
+            return in_blocks(_ar1, m, self.sampler.transform(z), dt_over_tau, scale)
         if self.static:
             return m.copy()
         return self.rho * m + (self._innovation * scale) * self.sampler.transform(z)
@@ -261,19 +261,3 @@ def _ar1(m, sample, x, scale):
     """``exp(-x) m + sqrt(1 - exp(-2 x)) scale sample``: the AR(1) step over ``dt / tau = x``."""
     return np.exp(-x) * m + (np.sqrt(-np.expm1(-2.0 * x)) * scale) * sample
 
-
-def _ar1_rows(m, sample, x, scale):
-    """:func:`_ar1` of ``(B, nx, ny)`` arrays over blocks of rows of at most ``STEP_BLOCK`` cells (the same
-    numbers: it is elementwise), so that its temporaries stay small; operands with other leading axes
-    broadcast whole."""
-    B, per = m.shape[0], m[0].size
-    k = max(1, STEP_BLOCK // max(per, 1))
-    if B <= k:
-        return _ar1(m, sample, x, scale)
-    ops = [np.asarray(a) for a in (m, sample, x, scale)]
-    rows = [a.ndim == m.ndim and a.shape[0] == B for a in ops]
-    out = np.empty(np.broadcast_shapes(*(a.shape for a in ops)), np.result_type(*ops))
-    for i in range(0, B, k):
-        cut = slice(i, i + k)
-        out[cut] = _ar1(*(a[cut] if r else a for a, r in zip(ops, rows)))
-    return out
